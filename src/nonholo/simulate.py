@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from nonholo import _memory
 from nonholo._validation import check_vector, positive_number
 from nonholo.controllers.base import KinematicController, TorqueController
 from nonholo.exceptions import SimulationError
@@ -151,8 +152,6 @@ def _batch_size(obj: Any, seen: set[int] | None = None) -> set[int]:
 
 #: Most integration steps one run may take (a guard against a typo'd dt, not a memory model).
 MAX_STEPS = 10**9
-#: Largest recorded state and control of one run (bytes), before derived quantities.
-MAX_RESULT_BYTES = 8 * 2**30
 
 
 def _n_steps(name: str, span: float, dt: float) -> int:
@@ -462,20 +461,15 @@ def simulate(
             }
         )
 
-    # ---- integrate
+    # ---- integrate (the peak memory checked first: ceil(n_steps / output_every) + 1 samples)
+    n_out = -(-n_steps // output_every) + 1
+    _memory.check_simulation(loop, reference, d, n, n_steps, n_out, method, sampled, fast)
     started = time.perf_counter()
     out_idx = np.arange(0, n_steps + 1, output_every)
     if out_idx[-1] != n_steps:
         out_idx = np.append(out_idx, n_steps)
     # k * dt can round past a finite reference's duration, which refuses later times
     t_out = np.minimum(out_idx * dt, reference.duration)
-    need = len(out_idx) * n * (loop.nx + loop.nu) * 8
-    if need > MAX_RESULT_BYTES:
-        raise ValueError(
-            f"output_every = {output_every!r}: the result would hold {len(out_idx)} samples of "
-            f"{n} robots ({need / 2**30:.3g} GiB, more than {MAX_RESULT_BYTES / 2**30:.0f} GiB); "
-            "keep fewer samples with a larger output_every"
-        )
     arrays = None
     seen = None
     if sampled:

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from nonholo._memory import SIMULATION_REMEDY, check_memory, simulation_estimate
 from nonholo.controllers.base import TorqueController
 from nonholo.exceptions import SimulationError
 from nonholo.manipulator.references import WholeBodyReference
@@ -154,6 +155,18 @@ def simulate_manipulator(
     x0[:, nq + nn :] = controller.initial_state(n) if z0a is None else z0a
 
     d = plant.com_offset
+    # the peak memory checked before anything is allocated: the grid keeps the times, the
+    # end-effector point, velocity and acceleration (9) and a base cart's 7 floats per time
+    n_out = -(-n_steps // output_every) + 1
+    estimate = simulation_estimate(
+        n, n_steps, n_out, nx, 2 * nn + nz, reference_floats=10 if reference.base is None else 17
+    )
+    robots = f"{n} robot{'s' if n != 1 else ''}"
+    check_memory(
+        estimate,
+        f"the run ({n_steps} steps, {n_out} recorded samples of {robots})",
+        SIMULATION_REMEDY,
+    )
     ref = reference.sample(_half_step_times(n_steps, dt, reference.duration), d)
     use_fast = plant._use_kernel(fast)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -87,6 +88,9 @@ class Reference(ABC):
 
     #: Time (s) up to which the reference is defined; ``inf`` for periodic or unbounded ones.
     duration: float = float("inf")
+    #: Floats of temporaries :meth:`sample` makes per sample time beyond the 8 it returns, at
+    #: its peak (measured; :mod:`nonholo._memory` reads it before a run samples its grid).
+    sample_floats: ClassVar[int] = 20
 
     def _times(self, t: np.ndarray | float) -> np.ndarray:
         """``t`` as an array, refusing any time outside ``[0, duration]`` (NaN included).

@@ -27,7 +27,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -652,6 +652,8 @@ class PathReference(Reference):
     path: Path
     speed: float = 1.0
     duration: float = field(init=False)
+    #: Floats of :meth:`sample`'s temporaries per time (measured: 161 on the shipped path).
+    sample_floats: ClassVar[int] = 170
 
     def __post_init__(self) -> None:
         if not isinstance(self.path, Path):
