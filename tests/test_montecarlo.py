@@ -19,6 +19,7 @@ import pytest
 
 from nonholo.cli import main
 from nonholo.exceptions import ScenarioError
+from nonholo.rundir import RunDirError
 from nonholo.montecarlo import (
     MonteCarloError,
     ProgressBar,
@@ -213,7 +214,11 @@ def test_resume_refuses_a_different_run_and_a_new_run_refuses_a_used_directory(
         run_montecarlo(plan(10, seed=3), run10, resume=True)
     with pytest.raises(MonteCarloError, match=r"the scenario \(mc.toml\) differs"):
         run_montecarlo(plan(10, text=TEXT + b"\n"), run10, resume=True)
-    with pytest.raises(MonteCarloError, match="exists and is not an empty directory"):
+    with pytest.raises(
+        RunDirError,
+        match=r"holds a nonholo montecarlo run \(scenario mc.toml, written .*\); give "
+        r"--overwrite to replace it \(or --resume to complete it\)",
+    ):
         run_montecarlo(plan(10), run10)
     with pytest.raises(MonteCarloError, match=r"run\.json is missing"):
         run_montecarlo(plan(10), tmp_path, resume=True)
@@ -226,12 +231,15 @@ def test_a_damaged_run_json_is_one_error_for_replay_and_resume(
     damaged = tmp_path / "run"
     shutil.copytree(run10, damaged)
     (damaged / "run.json").write_text(run_json)
-    before = {p.name: p.read_bytes() for p in damaged.iterdir()}
+    def files() -> dict[str, bytes]:  # the run's files (the lock file, kept in place, aside)
+        return {p.name: p.read_bytes() for p in damaged.iterdir() if p.name != ".nonholo.lock"}
+
+    before = files()
     with pytest.raises(MonteCarloError, match=r"run\.json is missing, unreadable or incomplete"):
         run_montecarlo(plan(10), damaged, resume=True)
     with pytest.raises(MonteCarloError, match=r"not a Monte Carlo run directory"):
         replay(damaged, 0)
-    assert {p.name: p.read_bytes() for p in damaged.iterdir()} == before
+    assert files() == before
 
 
 SINGLES = (

@@ -14,6 +14,13 @@
 ``nonholo replay DIR --sample K [--out SUBDIR]``
     Re-run sample K of a Monte Carlo run alone and say whether it matches the stored one.
 
+Run directories (``--out DIR``): a command writes its whole run into a temporary sibling
+``.DIR.partial-<pid>`` and renames it into place with a ``manifest.json`` naming its files, so
+DIR holds one complete run or none (:mod:`nonholo.rundir`). A DIR holding another nonholo run
+is refused unless ``--overwrite`` is given; one holding other files is refused even then.
+``montecarlo`` streams into DIR under an exclusive lock instead (a second run on DIR is
+refused, naming the holder).
+
 Exit status: 0 on success, 2 for bad input (one line on stderr naming the file or option, the
 value and the rule; nothing written), 1 if the simulation itself fails.
 """
@@ -24,13 +31,12 @@ import argparse
 import json
 import logging
 import math
-import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
-from nonholo import __version__
+from nonholo import __version__, rundir
 
 __all__ = ["main"]
 
@@ -48,25 +54,13 @@ class InputError(Exception):
     """Bad user input: reported on one line, exit status 2."""
 
 
-def _check_out(out: Path) -> None:
-    """Refuse an output path that cannot become a directory, before anything is run."""
-    for p in (out, *out.parents):
-        if p.exists():
-            if not p.is_dir():
-                what = "exists and is not a directory" if p == out else f"{p} is not a directory"
-                raise InputError(f"--out {out}: {what}")
-            if not os.access(p, os.W_OK):
-                raise InputError(f"--out {out}: {p} is not writable")
-            return
-
-
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from nonholo.exceptions import ScenarioError, SimulationError
     from nonholo.results import _jsonable, atomic_write_bytes, atomic_write_text
     from nonholo.scenario import load_scenario
 
     out = Path(args.out)
-    _check_out(out)
+    rundir.check_target(out, overwrite=args.overwrite)  # before anything runs
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
@@ -87,16 +81,18 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         # a result with its own plots (the mobile manipulator's) draws them
         plots = res.figures() if hasattr(res, "figures") else plot_result(res)
         figures = {f"{k}.{args.format}": figure_png(fig, args.format) for k, fig in plots.items()}
-    res.save(out)
-    for name, data in figures.items():
-        atomic_write_bytes(out / name, data)
-    atomic_write_text(
-        out / "run.json",
-        json.dumps(
-            _jsonable({"scenario": scenario.source, "nonholo": __version__, **res.info}), indent=2
+    with _staged(args, out, scenario.source) as tmp:
+        res.save(tmp)
+        for name, data in figures.items():
+            atomic_write_bytes(tmp / name, data)
+        atomic_write_text(
+            tmp / "run.json",
+            json.dumps(
+                _jsonable({"scenario": scenario.source, "nonholo": __version__, **res.info}),
+                indent=2,
+            )
+            + "\n",
         )
-        + "\n",
-    )
     m = res.metrics
     if not res.batched and "ee_rms_error" in m:
         print(
@@ -124,6 +120,17 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _staged(args: argparse.Namespace, out: Path, scenario: str | None = None) -> Any:
+    """:func:`nonholo.rundir.staged` for this command: all one run in ``out``, or refused."""
+    return rundir.staged(
+        out,
+        kind=args.command,
+        command=args.command_line,
+        scenario=scenario,
+        overwrite=args.overwrite,
+    )
+
+
 def _cmd_paper(args: argparse.Namespace) -> int:
     from nonholo.exceptions import SimulationError
     from nonholo.paper import (
@@ -138,7 +145,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
     from nonholo.viz.plots import figure_png
 
     out = Path(args.out)
-    _check_out(out)
+    rundir.check_target(out, overwrite=args.overwrite)
     try:
         setup = PaperSetup(
             com_offset=args.com_offset,
@@ -161,24 +168,23 @@ def _cmd_paper(args: argparse.Namespace) -> int:
         f"{k}.{args.format}": figure_png(f, args.format)
         for k, f in paper_figures(run, metrics).items()
     }
-    animation = None
-    if args.animate is not None:
-        from nonholo.viz.animate import animate
+    animation = None if args.animate is None else f"animation.{args.animate}"
+    with _staged(args, out) as tmp:  # a failure anywhere below leaves nothing in out
+        if animation is not None:
+            from nonholo.viz.animate import animate
 
-        # rendered (atomically) before anything else is written: a failure leaves nothing
-        animation = f"animation.{args.animate}"
-        try:
-            animate(run.torque, out / animation)
-        except ValueError as exc:
-            raise InputError(f"--animate: {exc}") from None
-    run.kinematic.save(out / "kinematic_loop")
-    run.torque.save(out / "torque_loop")
-    for name, data in figures.items():
-        atomic_write_bytes(out / name, data)
-    atomic_write_text(out / "metrics.json", json.dumps(_jsonable(metrics), indent=2) + "\n")
-    atomic_write_text(
-        out / "REPORT.md", paper_report(run, metrics, args.format, animation=animation)
-    )
+            try:
+                animate(run.torque, tmp / animation)
+            except ValueError as exc:
+                raise InputError(f"--animate: {exc}") from None
+        run.kinematic.save(tmp / "kinematic_loop")
+        run.torque.save(tmp / "torque_loop")
+        for name, data in figures.items():
+            atomic_write_bytes(tmp / name, data)
+        atomic_write_text(tmp / "metrics.json", json.dumps(_jsonable(metrics), indent=2) + "\n")
+        atomic_write_text(
+            tmp / "REPORT.md", paper_report(run, metrics, args.format, animation=animation)
+        )
     ref = metrics["reference"]
     print(
         f"Section 5 circle: radius {ref['radius']:.6g} m, centre "
@@ -222,7 +228,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from nonholo.viz.plots import figure_png
 
     out = Path(args.out)
-    _check_out(out)
+    rundir.check_target(out, overwrite=args.overwrite)
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
@@ -246,13 +252,14 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         f"{k}.{args.format}": figure_png(f, args.format)
         for k, f in comparison_figures(results).items()
     }
-    for name, res in results.items():
-        res.save(out / name)
-    for name, data in figs.items():
-        atomic_write_bytes(out / name, data)
-    atomic_write_text(out / "metrics.csv", comparison_csv(metrics))
-    atomic_write_text(out / "metrics.md", comparison_markdown(metrics) + "\n")
-    atomic_write_text(out / "REPORT.md", comparison_report(scenario, metrics, list(figs)))
+    with _staged(args, out, scenario.source) as tmp:
+        for name, res in results.items():
+            res.save(tmp / name)
+        for name, data in figs.items():
+            atomic_write_bytes(tmp / name, data)
+        atomic_write_text(tmp / "metrics.csv", comparison_csv(metrics))
+        atomic_write_text(tmp / "metrics.md", comparison_markdown(metrics) + "\n")
+        atomic_write_text(tmp / "REPORT.md", comparison_report(scenario, metrics, list(figs)))
     print(comparison_markdown(metrics))
     print(
         f"wrote {out}/ (REPORT.md, metrics.csv, metrics.md, {', '.join(figs)}, one folder per controller)"
@@ -265,7 +272,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     from nonholo.scenario import load_scenario
 
     out = Path(args.out)
-    _check_out(out)
+    rundir.check_target(out, overwrite=args.overwrite)
     try:
         import mujoco  # noqa: F401
     except ImportError:
@@ -279,9 +286,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         raise InputError(str(exc)) from None
     options = {
-        k: v
-        for k, v in (("timestep", args.timestep), ("friction", args.friction))
-        if v is not None
+        k: v for k, v in (("timestep", args.timestep), ("friction", args.friction)) if v is not None
     }
     try:
         report = validate(scenario, args.engine, **options)
@@ -294,7 +299,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
             if message.startswith(f"{name} = "):
                 message = f"--{message}"
         raise InputError(message) from None
-    write_validation(report, out, args.format)
+    with _staged(args, out, scenario.source) as tmp:
+        write_validation(report, tmp, args.format)
     d, g = report["differences"], report["engine_diagnostics"]
     print(
         f"{scenario.source}: {args.engine} vs analytic: max |dv| {d['v']['max']:.3g} m/s, "
@@ -315,8 +321,8 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     if out.is_dir():
         raise InputError(f"--out {out}: is a directory; give a file name ending in .gif or .mp4")
     try:
-        _check_out(out.parent)
-    except InputError as exc:  # it names the folder as --out: name the file, and the folder
+        rundir.check_path(out.parent)
+    except rundir.RunDirError as exc:  # it names the folder as --out: name the file, and the folder
         detail = str(exc).split(": ", 1)[1]
         if detail == "exists and is not a directory":
             detail = f"{out.parent} is not a directory"
@@ -379,7 +385,7 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
     )
 
     out = Path(args.out)
-    _check_out(out)
+    rundir.check_path(out)  # what the directory holds is checked under its lock
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers = {args.workers!r}: must be >= 1")
     if args.dask is not None and args.workers is not None:
@@ -390,6 +396,8 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
             plan,
             out,
             resume=args.resume,
+            overwrite=args.overwrite,
+            command=args.command_line,
             workers=args.workers,
             dask=args.dask,
             make_progress=lambda total: ProgressBar(total),
@@ -416,13 +424,14 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
     run_dir = Path(args.directory)
     out = Path(args.out) if args.out is not None else run_dir / "replay" / f"sample_{args.sample}"
-    _check_out(out)
+    rundir.check_target(out, overwrite=args.overwrite)
     try:
         rep = replay(run_dir, args.sample)
     except MonteCarloError as exc:
         raise InputError(str(exc)) from None
     if rep.result is not None:
-        rep.result.save(out)
+        with _staged(args, out) as tmp:
+            rep.result.save(tmp)
         print(f"wrote {out}/ (result.npz, timeseries.csv, metrics.json)")
     else:
         print(f"sample {args.sample}: {rep.replayed['status']}: {rep.replayed['message']}")
@@ -450,6 +459,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory (created if missing)")
     p.add_argument("--format", choices=("png", "pdf", "svg"), default="png", help="plot format")
     p.add_argument("--no-plots", action="store_true", help="write result files only")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the nonholo run already in --out (a directory with other files is refused)",
+    )
     fast = p.add_mutually_exclusive_group()
     fast.add_argument(
         "--fast",
@@ -466,6 +480,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("paper", help="reproduce the paper's Section 5 (Figs. 3-5) with a report")
     p.add_argument("--out", required=True, help="output directory (created if missing)")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the nonholo run already in --out (a directory with other files is refused)",
+    )
     p.add_argument("--com-offset", type=float, default=0.0, help="d (m) [0]")
     p.add_argument("--k1", type=float, default=2.0, help="gain k1 of Eq. (14) [2]")
     p.add_argument("--k2", type=float, default=2.0, help="gain k2 of Eq. (14) [2]")
@@ -505,6 +524,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated names (e.g. velocity_gain,backstepping)",
     )
     p.add_argument("--out", required=True, help="output directory (created if missing)")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the nonholo run already in --out (a directory with other files is refused)",
+    )
     p.add_argument("--format", choices=("png", "pdf", "svg"), default="png", help="plot format")
     p.add_argument(
         "--attraction",
@@ -529,6 +553,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="scenario TOML file (a torque loop, one robot)")
     p.add_argument("--engine", choices=("mujoco",), default="mujoco", help="physics engine")
     p.add_argument("--out", required=True, help="output directory (created if missing)")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the nonholo run already in --out (a directory with other files is refused)",
+    )
     p.add_argument("--timestep", type=float, default=None, help="engine step (s) [0.0005]")
     p.add_argument(
         "--friction", type=float, default=None, help="wheel-floor Coulomb coefficient [1.0]"
@@ -565,7 +594,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n", type=int, required=True, help="number of samples")
     p.add_argument("--seed", type=int, default=0, help="root seed (SeedSequence) [0]")
     p.add_argument("--out", required=True, help="run directory (new or empty; or --resume)")
-    p.add_argument("--resume", action="store_true", help="complete the run in --out")
+    again = p.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true", help="complete the run in --out")
+    again.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the nonholo run already in --out (a directory with other files is refused)",
+    )
     p.add_argument("--dask", metavar="ADDRESS", help="Dask scheduler tcp://host:port or file")
     p.add_argument("--workers", type=int, help="local processes [all cores]")
     p.add_argument("--block", type=int, help="samples per batched run [montecarlo] block [64]")
@@ -580,25 +615,39 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("directory", help="the run directory of nonholo montecarlo")
     p.add_argument("--sample", type=int, required=True, help="sample index")
     p.add_argument("--out", help="where to write its results [DIR/replay/sample_K]")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the nonholo run already in --out (a directory with other files is refused)",
+    )
     p.set_defaults(func=_cmd_replay)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``nonholo`` command; returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:  # --help, --version, or a usage error (already printed)
         return int(exc.code or 0)
+    args.command_line = rundir.command_line(argv)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(levelname)s %(name)s: %(message)s",
     )
     try:
         return int(args.func(args))
-    except InputError as exc:
+    except (InputError, rundir.RunDirError) as exc:
         print(f"nonholo {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except MemoryError:  # an allocation the estimate (nonholo._memory) did not foresee
+        print(
+            f"nonholo {args.command}: error: out of memory; raise output_every, shorten the run "
+            "or split the batch",
+            file=sys.stderr,
+        )
+        return 1
     except KeyboardInterrupt:
         print("nonholo: interrupted", file=sys.stderr)
         return 130

@@ -34,7 +34,10 @@ Files in the run directory
     ``scenario.toml`` (a copy), ``samples.jsonl`` (one JSON line per finished sample, appended,
     flushed and fsynced as each task finishes, and put in index order when the run
     completes), then ``summary.json``, ``SUMMARY.md``,
-    ``histograms.png`` and ``boxplots.png``.
+    ``histograms.png`` and ``boxplots.png``; ``manifest.json`` (:mod:`nonholo.rundir`) is
+    written first, marked incomplete, and again when the run completes. The run holds an
+    exclusive lock on the directory (``.nonholo.lock``, its holder in ``.nonholo.holder.json``)
+    from start to end: a second run on it is refused at once, naming the holder.
 """
 
 from __future__ import annotations
@@ -57,6 +60,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from nonholo import rundir
 from nonholo.exceptions import ScenarioError, SimulationError
 from nonholo.results import SimResult, _jsonable, atomic_write_bytes, atomic_write_text
 from nonholo.scenario import Scenario, _Reader, parse_scenario
@@ -436,7 +440,10 @@ def _stack_scenarios(scenarios: list[Scenario]) -> tuple[Scenario | None, str | 
         if any(s.sim.keys() != first.sim.keys() for s in scenarios[1:]):
             raise _NotStackable("sim")
         sim = {}
-        for key, value in first.sim.items():  # a Sensor stacks (per-robot seeds); the rest must agree
+        for (
+            key,
+            value,
+        ) in first.sim.items():  # a Sensor stacks (per-robot seeds); the rest must agree
             column = [s.sim[key] for s in scenarios]
             if dataclasses.is_dataclass(value) and not isinstance(value, type):
                 sim[key] = _stack(column, "", f"simulation.{key}")
@@ -728,28 +735,40 @@ class ProgressBar:
 def read_samples(path: str | os.PathLike[str]) -> tuple[list[dict[str, Any]], int]:
     """The complete records of a ``samples.jsonl`` and the byte length they occupy.
 
-    A last line without its newline (the run was killed while writing it) is dropped.
+    A last line without its newline (the run was killed while writing it) is dropped. A
+    sample recorded twice with identical records is kept once.
 
     Raises
     ------
     MonteCarloError
-        If a complete line is not a JSON record with an index, or an index repeats.
+        If a complete line is not a JSON record with an index, or a sample appears twice with
+        records that differ.
     """
     path = Path(path)
     if not path.exists():
         return [], 0
     data = path.read_bytes()
     end = data.rfind(b"\n") + 1
-    records, seen = [], set()
+    records: list[dict[str, Any]] = []
+    seen: dict[Any, tuple[int, dict[str, Any]]] = {}
     for no, line in enumerate(data[:end].splitlines(), 1):
         try:
             rec = json.loads(line)
             k = rec["index"]
+            hash(k)
         except (ValueError, KeyError, TypeError):
             raise MonteCarloError(f"{path}: line {no} is not a sample record") from None
         if k in seen:
-            raise MonteCarloError(f"{path}: line {no}: sample {k} appears twice")
-        seen.add(k)
+            first, kept = seen[k]
+            if rec != kept:
+                raise MonteCarloError(
+                    f"{path}: sample {k} appears twice with different records (lines {first} "
+                    f"and {no}); keep the right one (nonholo replay {path.parent} --sample {k} "
+                    "reruns it) and delete the other"
+                )
+            log.info("%s: line %d repeats sample %d identically: kept once", path, no, k)
+            continue
+        seen[k] = (no, rec)
         records.append(rec)
     if end < len(data):
         log.info("%s: dropped a partial last line (%d bytes)", path, len(data) - end)
@@ -815,6 +834,8 @@ def run_montecarlo(
     out: str | os.PathLike[str],
     *,
     resume: bool = False,
+    overwrite: bool = False,
+    command: str | None = None,
     workers: int | None = None,
     dask: str | None = None,
     progress: Callable[[int], None] | None = None,
@@ -828,9 +849,15 @@ def run_montecarlo(
     plan : MonteCarloPlan
         From :func:`load_plan`.
     out : path
-        Run directory. Without ``resume`` it must not exist or be empty.
+        Run directory. Without ``resume`` it must not exist or be empty (or, with
+        ``overwrite``, hold a nonholo run, which is removed first). The run holds an exclusive
+        lock on it throughout (:func:`nonholo.rundir.locked`).
     resume : bool
         Complete the run in ``out``: only samples missing from ``samples.jsonl`` run.
+    overwrite : bool
+        Replace the nonholo run in ``out`` (not with ``resume``).
+    command : str, optional
+        The command line, for the manifest and the lock's holder (default: this process's).
     workers : int, optional
         Local processes (default: all cores); 1 runs in this process.
     dask : str, optional
@@ -850,8 +877,11 @@ def run_montecarlo(
     Raises
     ------
     MonteCarloError
-        If ``out`` is a non-empty directory without ``resume``, or ``resume`` finds a
-        different run; if a sample breaks a scenario rule (before anything runs).
+        If ``resume`` finds a different run; if a sample breaks a scenario rule (before
+        anything runs).
+    nonholo.rundir.RunDirError
+        If another run holds ``out`` (naming it: pid, host, start time, command), or ``out``
+        holds another run (without ``overwrite``) or files that are not a nonholo run's.
 
     Examples
     --------
@@ -875,6 +905,43 @@ def run_montecarlo(
     out = Path(out)
     if workers is not None and (isinstance(workers, bool) or workers < 1):
         raise MonteCarloError(f"workers = {workers!r}: must be a whole number >= 1")
+    if resume and overwrite:
+        raise MonteCarloError(
+            "--resume and --overwrite: give one (complete the run, or replace it)"
+        )
+    with rundir.locked(out, command=command) as state:  # a second run is refused at once
+        return _run_locked(
+            plan, out, state, resume, overwrite, command, workers, dask, progress,
+            make_progress, figures,
+        )  # fmt: skip
+
+
+#: The files of a Monte Carlo run directory (those it has), listed in its manifest.
+RUN_FILES = (
+    "run.json",
+    "scenario.toml",
+    "samples.jsonl",
+    "summary.json",
+    "SUMMARY.md",
+    "histograms.png",
+    "boxplots.png",
+)
+
+
+def _run_locked(
+    plan: MonteCarloPlan,
+    out: Path,
+    state: rundir.DirState,
+    resume: bool,
+    overwrite: bool,
+    command: str | None,
+    workers: int | None,
+    dask: str | None,
+    progress: Callable[[int], None] | None,
+    make_progress: Callable[[int], Callable[[int], None]] | None,
+    figures: bool,
+) -> dict[str, Any]:
+    """:func:`run_montecarlo` with the lock on ``out`` held; ``state``: what ``out`` holds."""
     if resume:
         _check_resume(plan, out)
         done, valid = read_samples(out / "samples.jsonl")
@@ -888,10 +955,9 @@ def run_montecarlo(
                 f"{out}/samples.jsonl: sample index {bad[0]!r} is not in [0, {plan.n})"
             )
     else:
-        if out.exists() and (not out.is_dir() or any(out.iterdir())):
-            raise MonteCarloError(
-                f"--out {out}: exists and is not an empty directory (use --resume to complete a run)"
-            )
+        refusal = rundir.refusal_for(out, state, overwrite, " (or --resume to complete it)")
+        if refusal is not None:
+            raise refusal
         done, valid = [], 0
     have = {r["index"] for r in done}
     missing = [k for k in range(plan.n) if k not in have]
@@ -906,8 +972,13 @@ def run_montecarlo(
             n_workers = workers or os.cpu_count() or 1
             executor = _Serial() if n_workers == 1 else _Pool(n_workers)
     jsonl = out / "samples.jsonl"
+    manifest = {"kind": "montecarlo", "command": command, "scenario": plan.source}
     try:
         if not resume:
+            if state.kind == "run":
+                rundir.clear_run(out)  # --overwrite: the old run's files, its manifest last
+            # first: from here on the directory is recognisably a (still incomplete) run
+            rundir.write_manifest(out, **manifest, files=RUN_FILES[:3], complete=False)
             atomic_write_bytes(out / "scenario.toml", plan.text)
             atomic_write_text(
                 out / "run.json", json.dumps(_jsonable(_run_info(plan)), indent=2) + "\n"
@@ -928,6 +999,9 @@ def run_montecarlo(
     _sort_samples(jsonl)
     summary = summarize(records, plan, out)
     write_summary(out, summary, records, figures)
+    started = (rundir.read_manifest(out) or {}).get("started")
+    files = [f for f in RUN_FILES if (out / f).exists()]
+    rundir.write_manifest(out, **manifest, files=files, complete=True, started=started)
     return summary
 
 
@@ -985,16 +1059,20 @@ def _execute(
 
 
 def _sort_samples(jsonl: Path) -> None:
-    """Rewrite a complete ``samples.jsonl`` in index order (atomically; a no-op if it is).
+    """Rewrite a complete ``samples.jsonl`` in index order, each sample once (atomically; a
+    no-op if it is).
 
-    The lines are moved, not re-encoded, so each record keeps the bytes it was written with.
+    The lines are moved, not re-encoded, so each record keeps the bytes it was written with;
+    of identical duplicates (:func:`read_samples` refuses differing ones) the first is kept.
     """
     if not jsonl.exists():
         return
     lines = jsonl.read_bytes().splitlines(keepends=True)
-    keys = [json.loads(line)["index"] for line in lines]
-    if keys != sorted(keys):
-        order = sorted(range(len(lines)), key=keys.__getitem__)
+    first: dict[int, int] = {}
+    for i, line in enumerate(lines):
+        first.setdefault(json.loads(line)["index"], i)
+    order = [first[k] for k in sorted(first)]
+    if order != list(range(len(lines))):
         atomic_write_bytes(jsonl, b"".join(lines[i] for i in order))
 
 

@@ -23,7 +23,6 @@ import ctypes.util
 import json
 import os
 import shutil
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -240,52 +239,46 @@ def render_result(
         for n in ("wheel_right", "wheel_left")
     ]
 
+    from nonholo.rundir import replacing
+
     ctx = _gl_context(backend, width, height)
-    tmp: Path | None = None
     sink = None
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp_name = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=out.suffix)
-        os.close(fd)
-        tmp = Path(tmp_name)
-        scene = mujoco.MjvScene(m, maxgeom=1000)
-        con = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_150)
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, con)
-        cam = mujoco.MjvCamera()
-        cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-        cam.distance = 6.0 * max(rho, R)
-        if saved_arm is not None:  # far enough back to keep the arm in view
-            cam.distance = max(cam.distance, 2.5 * (mm.arm.reach + max(rho, R)))
-        cam.elevation = -25.0
-        cam.azimuth = 135.0
-        opt = mujoco.MjvOption()
-        rect = mujoco.MjrRect(0, 0, width, height)
-        rgb = np.empty((height, width, 3), dtype=np.uint8)
-        rgba = np.full((height, width, 4), 255, dtype=np.uint8)
-        sink = open_video_sink(tmp, fps, (width, height), ffmpeg)
-        for k in range(frames_t.size):
-            th = theta[k]
-            data.qpos[:3] = [x[k] - d * np.cos(th), y[k] - d * np.sin(th), rho]
-            data.qpos[3:7] = [np.cos(th / 2), 0.0, 0.0, np.sin(th / 2)]
-            data.qpos[hinge[0]], data.qpos[hinge[1]] = wheel[k]
-            if arm_angles is not None:
-                data.qpos[arm_qpos] = arm_angles[k]
-            mujoco.mj_kinematics(m, data)
-            cam.lookat[:] = [data.qpos[0], data.qpos[1], 0.5 * rho]
-            mujoco.mjv_updateScene(m, data, opt, None, cam, mujoco.mjtCatBit.mjCAT_ALL, scene)
-            mujoco.mjr_render(rect, scene, con)
-            mujoco.mjr_readPixels(rgb, None, rect, con)
-            rgba[..., :3] = rgb[::-1]  # OpenGL's rows run bottom to top
-            sink.write(memoryview(rgba).cast("B"))  # streamed: no frame list is kept
-        con.free()
-        sink.close()
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, out)
+        with replacing(out) as tmp:  # a temporary name beside out, os.replace'd in
+            scene = mujoco.MjvScene(m, maxgeom=1000)
+            con = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_150)
+            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, con)
+            cam = mujoco.MjvCamera()
+            cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+            cam.distance = 6.0 * max(rho, R)
+            if saved_arm is not None:  # far enough back to keep the arm in view
+                cam.distance = max(cam.distance, 2.5 * (mm.arm.reach + max(rho, R)))
+            cam.elevation = -25.0
+            cam.azimuth = 135.0
+            opt = mujoco.MjvOption()
+            rect = mujoco.MjrRect(0, 0, width, height)
+            rgb = np.empty((height, width, 3), dtype=np.uint8)
+            rgba = np.full((height, width, 4), 255, dtype=np.uint8)
+            sink = open_video_sink(tmp, fps, (width, height), ffmpeg)
+            for k in range(frames_t.size):
+                th = theta[k]
+                data.qpos[:3] = [x[k] - d * np.cos(th), y[k] - d * np.sin(th), rho]
+                data.qpos[3:7] = [np.cos(th / 2), 0.0, 0.0, np.sin(th / 2)]
+                data.qpos[hinge[0]], data.qpos[hinge[1]] = wheel[k]
+                if arm_angles is not None:
+                    data.qpos[arm_qpos] = arm_angles[k]
+                mujoco.mj_kinematics(m, data)
+                cam.lookat[:] = [data.qpos[0], data.qpos[1], 0.5 * rho]
+                mujoco.mjv_updateScene(m, data, opt, None, cam, mujoco.mjtCatBit.mjCAT_ALL, scene)
+                mujoco.mjr_render(rect, scene, con)
+                mujoco.mjr_readPixels(rgb, None, rect, con)
+                rgba[..., :3] = rgb[::-1]  # OpenGL's rows run bottom to top
+                sink.write(memoryview(rgba).cast("B"))  # streamed: no frame list is kept
+            con.free()
+            sink.close()
     except BaseException:
         if sink is not None:
             sink.abort()
-        if tmp is not None:
-            tmp.unlink(missing_ok=True)
         raise
     finally:
         ctx.free()

@@ -509,17 +509,10 @@ def animate(
         if isinstance(robot, bool) or not isinstance(robot, int | np.integer) or not 0 <= robot < n:
             raise ValueError(f"robot = {robot!r}: must be an integer in [0, {n - 1}]")
         data = _select(data, int(robot))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=out.suffix)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
+    from nonholo.rundir import replacing
+
+    with replacing(out) as tmp:  # a temporary name beside out, os.replace'd into place
         _render(data, idx, fps, trail, dpi, size, tmp, ffmpeg)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return out
 
 
