@@ -19,7 +19,6 @@ import pytest
 
 from nonholo.cli import main
 from nonholo.exceptions import ScenarioError
-from nonholo.rundir import RunDirError
 from nonholo.montecarlo import (
     MonteCarloError,
     ProgressBar,
@@ -30,6 +29,7 @@ from nonholo.montecarlo import (
     run_montecarlo,
     stack_scenarios,
 )
+from nonholo.rundir import RunDirError
 
 ROOT = Path(__file__).parents[1]
 
@@ -231,6 +231,7 @@ def test_a_damaged_run_json_is_one_error_for_replay_and_resume(
     damaged = tmp_path / "run"
     shutil.copytree(run10, damaged)
     (damaged / "run.json").write_text(run_json)
+
     def files() -> dict[str, bytes]:  # the run's files (the lock file, kept in place, aside)
         return {p.name: p.read_bytes() for p in damaged.iterdir() if p.name != ".nonholo.lock"}
 
@@ -581,3 +582,114 @@ def test_stacking_is_generic_over_annotated_dataclass_fields() -> None:
         )
         is None
     )  # type: ignore[arg-type]
+
+
+GATED = """
+import sys, time
+from pathlib import Path
+from nonholo.montecarlo import load_plan, run_montecarlo
+
+scenario, out, go = sys.argv[1], sys.argv[2], Path(sys.argv[3])
+
+def wait(done):  # after the first task is on disk, hold the run until the test says go
+    while not go.exists():
+        time.sleep(0.01)
+
+plan = load_plan(scenario, 6, 0)
+run_montecarlo(plan, out, workers=1, figures=False, progress=wait, command="gated run")
+"""
+
+
+@pytest.mark.slow
+def test_a_second_run_on_the_same_new_out_is_refused_naming_the_holder(tmp_path: Path) -> None:
+    sc = tmp_path / "mc.toml"
+    sc.write_text(BASE + UNC)
+    out, go = tmp_path / "run", tmp_path / "go"
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    log = tmp_path / "first.err"
+    with open(log, "wb") as fh:
+        first = subprocess.Popen(
+            [sys.executable, "-c", GATED, str(sc), str(out), str(go)], env=env, stderr=fh
+        )
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "samples.jsonl").exists() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert (out / ".nonholo.holder.json").exists()  # the first run holds the lock
+        second = subprocess.run(
+            [
+                *(sys.executable, "-m", "nonholo.cli", "montecarlo", str(sc), "--n", "6"),
+                *("--out", str(out), "--workers", "1"),
+            ],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert second.returncode == 2
+        err = second.stderr
+        assert err.count("\n") == 1 and "Traceback" not in err
+        assert err.startswith(f"nonholo montecarlo: error: --out {out}: in use by another ")
+        assert f"(pid {first.pid} on " in err and ": gated run)" in err
+    finally:
+        go.touch()
+        assert first.wait(timeout=120) == 0, log.read_text()
+    recs = [json.loads(x) for x in lines(out)]
+    assert [r["index"] for r in recs] == list(range(6))  # exactly n, each once
+    assert not (out / ".nonholo.holder.json").exists()
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["complete"] and manifest["kind"] == "montecarlo"
+    assert "summary.json" in manifest["files"]
+
+
+def test_a_run_directory_held_by_a_lock_is_refused_at_once(tmp_path: Path) -> None:
+    from nonholo import rundir
+
+    out = tmp_path / "run"
+    with rundir.locked(out, command="nonholo montecarlo other.toml"):
+        started = time.monotonic()
+        with pytest.raises(
+            RunDirError, match=rf"in use by another nonholo run \(pid {os.getpid()} "
+        ):
+            run_montecarlo(plan(2), out, workers=1, figures=False)
+        assert time.monotonic() - started < 2  # refused, not waited for
+        assert sorted(p.name for p in out.iterdir()) == [".nonholo.holder.json", ".nonholo.lock"]
+    run_montecarlo(plan(2), out, workers=1, figures=False)  # free again
+    assert len(lines(out)) == 2
+
+
+def test_resume_keeps_an_identical_duplicate_once_and_refuses_a_differing_one(
+    run10: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "run"
+    shutil.copytree(run10, out)
+    data = (out / "samples.jsonl").read_bytes().splitlines(keepends=True)
+    (out / "samples.jsonl").write_bytes(b"".join([*data[:6], data[2]]))  # sample 2 twice
+    records, _ = read_samples(out / "samples.jsonl")
+    assert [r["index"] for r in records] == list(range(6))
+    run_montecarlo(plan(10), out, resume=True, workers=1, figures=False)
+    assert (out / "samples.jsonl").read_bytes() == (run10 / "samples.jsonl").read_bytes()
+
+    other = json.loads(data[4])
+    other["metrics"]["rms_position_error"] += 1e-9
+    (out / "samples.jsonl").write_bytes(b"".join(data[:6]) + json.dumps(other).encode() + b"\n")
+    with pytest.raises(
+        MonteCarloError, match=r"sample 4 appears twice with different records \(lines 5 and 7\)"
+    ):
+        run_montecarlo(plan(10), out, resume=True, workers=1, figures=False)
+
+
+def test_overwrite_replaces_a_run_and_refuses_a_directory_with_other_files(
+    run10: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "run"
+    shutil.copytree(run10, out)
+    (out / "replay").mkdir()  # a replay inside the run is the run's (own manifest)
+    assert main(["replay", str(out), "--sample", "1", "--out", str(out / "replay" / "s1")]) == 0
+    run_montecarlo(plan(3, seed=5), out, overwrite=True, workers=1, figures=False)
+    assert len(lines(out)) == 3 and not (out / "replay").exists()
+    assert json.loads((out / "run.json").read_text())["seed"] == 5
+    (out / "mine.txt").write_text("keep")
+    with pytest.raises(RunDirError, match=r"mine\.txt, which is not part of a nonholo run"):
+        run_montecarlo(plan(3), out, overwrite=True, workers=1, figures=False)
+    assert (out / "mine.txt").read_text() == "keep" and len(lines(out)) == 3
