@@ -260,6 +260,7 @@ def test_cli_validate_writes_validation_json(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["validate", str(path), "--engine", "mujoco", "--out", str(out)]) == 0
     assert {p.name for p in out.iterdir()} == {
+        "manifest.json",  # the run directory's manifest (nonholo.rundir), written last
         "validation.json",
         "validation_differences.png",
         "validation_slip.png",
