@@ -91,10 +91,12 @@ from nonholo.results import SimResult
 
 __all__ = [
     "DIAGNOSTICS",
+    "SLIP_TOLERANCE",
     "SOLVER",
     "EngineResult",
     "MujocoPlatform",
     "platform_mjcf",
+    "slip_account",
     "soft_contact_creep",
 ]
 
@@ -122,6 +124,11 @@ CONTACT_DMAX = 0.95
 #: wheel: lateral and longitudinal slip speed of the wheel at its contact point (m/s) and the
 #: wheel's normal contact force (N).
 DIAGNOSTICS = ("slip_lateral", "slip_longitudinal", "normal_force")
+#: A wheel slips when its contact point slides faster than this (m/s) beyond the creep floor
+#: (:func:`soft_contact_creep`). Rolling wheels stay far below it: their longitudinal slip is
+#: 1e-11 to 1e-5 m/s and their lateral slip the creep floor to three digits
+#: (``docs/validation.md``).
+SLIP_TOLERANCE = 1e-3
 
 
 def soft_contact_creep(V: Any, timestep: float) -> np.ndarray:
@@ -155,6 +162,92 @@ def soft_contact_creep(V: Any, timestep: float) -> np.ndarray:
     V = np.asarray(V, dtype=float)
     timeconst = CONTACT_TIMECONST_STEPS * timestep
     return 0.5 * CONTACT_DMAX * timeconst * np.abs(V[..., 0] * V[..., 1])
+
+
+def slip_account(
+    t: Any,
+    V: Any,
+    slip_lateral: Any,
+    slip_longitudinal: Any,
+    normal_force: Any,
+    *,
+    half_track: float,
+    timestep: float,
+) -> str:
+    r"""Where and how the wheels of an engine run began to slip, in words ("" if they never did).
+
+    A wheel rolls when the material point at its contact is at rest on the floor; its
+    sliding speed is measured in the engine (:meth:`MujocoPlatform.wheel_diagnostics`) as
+    the lateral and longitudinal velocity of that point. Rolling leaves only the soft-contact
+    creep :math:`c` (:func:`soft_contact_creep`) sideways, so the sample's slip is
+
+    .. math:: s_i = \sqrt{\max(|s_{lat,i}| - c, 0)^2 + s_{lon,i}^2}
+
+    and a wheel slips where :math:`s_i` > :data:`SLIP_TOLERANCE`. The account compares the
+    first slipping sample's :math:`s_i` with the speed of the wheel's centre
+    (:math:`v \pm R\,\omega`: what rolling would move its rim at), and names the largest slip
+    and the first sample where a wheel carried no load (lifted off the floor).
+
+    Parameters
+    ----------
+    t : array_like, shape (T,)
+        Times of the samples (s).
+    V : array_like, shape (T, 2)
+        ``(v, w)`` of the platform at those times (m/s, rad/s).
+    slip_lateral, slip_longitudinal, normal_force : array_like, shape (T, 2)
+        The engine diagnostics (:data:`DIAGNOSTICS`), right then left wheel.
+    half_track : float
+        ``R`` (m): the wheel centres are ``R`` either side of the axle midpoint.
+    timestep : float
+        The engine's timestep (s), for the creep floor.
+
+    Returns
+    -------
+    str
+        For example ``"the wheels began to slip at t = 0.001 s: the right wheel's contact
+        point slid at 0.0435 m/s while its centre moved at 0.0149 m/s (rolling: 0 m/s); ..."``,
+        or ``""`` when no sample slipped.
+
+    Examples
+    --------
+    >>> text = slip_account([0.0, 0.1], [[0.0, 0.0], [0.1, 0.0]], [[0, 0], [0, 0]],
+    ...                     [[0, 0], [0.5, 0.0]], [[30, 30], [30, 0]], half_track=0.25,
+    ...                     timestep=5e-4)
+    >>> print(text.replace("; ", ";\n"))
+    the wheels began to slip at t = 0.1 s: the right wheel's contact point slid at 0.5 m/s while its centre moved at 0.1 m/s (rolling: 0 m/s);
+    the left wheel lost contact (normal force 0) at t = 0.1 s
+    """
+    t = np.asarray(t, dtype=float)
+    V = np.asarray(V, dtype=float).reshape(-1, 2)
+    lat = np.abs(np.asarray(slip_lateral, dtype=float).reshape(-1, 2))
+    lon = np.asarray(slip_longitudinal, dtype=float).reshape(-1, 2)
+    normal = np.asarray(normal_force, dtype=float).reshape(-1, 2)
+    if len(t) == 0:
+        return ""
+    creep = soft_contact_creep(V, timestep)[:, None]
+    slip = np.hypot(np.maximum(lat - creep, 0.0), lon)
+    slip = np.where(np.isfinite(slip), slip, np.inf)
+    slipping = np.flatnonzero(np.any(slip > SLIP_TOLERANCE, axis=1))
+    if len(slipping) == 0:
+        return ""
+    sides = ("right", "left")
+    k = int(slipping[0])
+    i = int(np.argmax(slip[k]))
+    centre = V[k, 0] + (1.0 if i == 0 else -1.0) * float(half_track) * V[k, 1]
+    text = (
+        f"the wheels began to slip at t = {t[k]:.6g} s: the {sides[i]} wheel's contact point "
+        f"slid at {slip[k, i]:.3g} m/s while its centre moved at {abs(centre):.3g} m/s "
+        "(rolling: 0 m/s)"
+    )
+    kp, ip = np.unravel_index(int(np.argmax(slip)), slip.shape)
+    if (kp, ip) != (k, i):
+        text += f"; the slip reached {slip[kp, ip]:.3g} m/s ({sides[ip]} wheel, t = {t[kp]:.6g} s)"
+    lifted = np.flatnonzero(np.any(normal <= 0.0, axis=1))
+    if len(lifted):
+        kl = int(lifted[0])
+        il = int(np.argmax(normal[kl] <= 0.0))
+        text += f"; the {sides[il]} wheel lost contact (normal force 0) at t = {t[kl]:.6g} s"
+    return text
 
 
 def _number(name: str, value: Any, rule: str, ok: Any) -> float:
@@ -919,7 +1012,22 @@ class MujocoPlatform:
         T = len(run.out_idx)
         diag = {name: np.empty((T, 2)) for name in DIAGNOSTICS}
         residuals = np.empty(T)
+        vw = np.empty((T, 2))  # (v, w) at the recorded steps, for a divergence's slip account
         z = run.z
+
+        def slipped(j: int) -> str:
+            """The slip account of the ``j`` samples recorded so far, as a message's tail."""
+            account = slip_account(
+                run.times[run.out_idx[:j]],
+                vw[:j],
+                diag["slip_lateral"][:j],
+                diag["slip_longitudinal"][:j],
+                diag["normal_force"][:j],
+                half_track=float(self.params.half_track),
+                timestep=self.timestep,
+            )
+            return f", after {account}" if account else ""
+
         started = time.perf_counter()
         # MuJoCo prints its warnings and appends them to MUJOCO_LOG.TXT in the working
         # directory; route them to logging instead (an unstable step is raised below).
@@ -940,7 +1048,7 @@ class MujocoPlatform:
                 theta_prev = q[2]
                 if not (np.all(np.isfinite(q)) and np.all(np.isfinite(V))):
                     raise SimulationError(
-                        f"MuJoCo state became non-finite at t = {t:.6g} s",
+                        f"MuJoCo state became non-finite at t = {t:.6g} s{slipped(j)}",
                         time=t,
                         robot=0,
                         quantity="q" if not np.all(np.isfinite(q)) else velocity,
@@ -962,6 +1070,7 @@ class MujocoPlatform:
                     record(j, q, V, tau, V_c, z, z_dot)
                     diag["slip_lateral"][j], diag["slip_longitudinal"][j] = lat, lon
                     diag["normal_force"][j], residuals[j] = normal, residual
+                    vw[j] = V[:2]
                     j += 1
                 if k == run.n_steps:
                     break
@@ -971,9 +1080,16 @@ class MujocoPlatform:
                 data.ctrl[actuators] = applied
                 mujoco.mj_step(m, data, nstep=run.sub)
                 if data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
+                    account = slipped(j)
+                    advice = (
+                        "; a smaller timestep does not stop the slip: friction must hold the "
+                        "wheels (|F| <= mu N)"
+                        if account
+                        else f"; try a smaller timestep than {self.timestep!r} s"
+                    )
                     raise SimulationError(
-                        f"MuJoCo reported an unstable step (bad qacc) before t = {t + dt:.6g} s; "
-                        f"try a smaller timestep than {self.timestep!r} s",
+                        "MuJoCo reported an unstable step (bad qacc) before "
+                        f"t = {t + dt:.6g} s{account}{advice}",
                         time=t + dt,
                         robot=0,
                         quantity=velocity,
