@@ -12,24 +12,322 @@ controller's sampling. Where the wheels roll, the engine follows the model to th
 terms it has and the model has not (wheel spin inertia, soft-contact creep; see
 :mod:`nonholo.engines.mujoco`); where the torques ask for more traction than friction gives,
 slip parts them (``docs/validation.md``).
+
+Traction. The analytic model's wheels roll whatever the torque; the engine's wheels roll only
+while the floor can push them as hard as the torques ask, ``|F_i| <= mu N_i`` (Coulomb).
+Before it runs the engine, :func:`validate` measures that demand on the analytic run
+(:func:`traction_estimate`) against the engine's wheel loads (:func:`wheel_loads`). Without a
+``friction`` option it gives the engine's floor the friction rolling needs (with the margin
+:data:`GRIP_MARGIN`, never less than the engine's default) and says so; with one it keeps it
+and warns when the wheels will slip, and if the engine then diverges the error names the
+traction estimate next to the slip the engine measured
+(:func:`~nonholo.engines.mujoco.slip_account`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import logging
+import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from nonholo.exceptions import SimulationError
 from nonholo.models.platform import Platform
 from nonholo.results import SimResult, _jsonable, atomic_write_bytes, atomic_write_text
 from nonholo.scenario import Scenario
 
-__all__ = ["ENGINES", "validate", "validation_figures", "write_validation"]
+__all__ = [
+    "ENGINES",
+    "GRIP_MARGIN",
+    "LATERAL_MARGIN",
+    "TractionEstimate",
+    "traction_estimate",
+    "validate",
+    "validation_figures",
+    "wheel_loads",
+    "write_validation",
+]
+
+log = logging.getLogger(__name__)
 
 ENGINES = ("mujoco",)
 _STATES = ("x", "y", "theta", "v", "w")
+_SIDES = ("right", "left")
+#: Factor on the friction rolling needs (:attr:`TractionEstimate.friction_needed`) when
+#: :func:`validate` picks the engine's friction: the engine's closed loop computes its torques
+#: from its own state, and its wheels have the spin inertia the analytic ones lack, so its
+#: demand differs a little from the analytic run's. (On ``scenarios/paper_circle.toml``
+#: rolling needs mu >= 9.72 by the estimate; in the engine mu = 9.7 slips at 1.5e-3 m/s and
+#: 9.8 rolls, ``docs/validation.md``.)
+GRIP_MARGIN = 1.5
+#: Factor on the sideways force when :attr:`TractionEstimate.torque_limit` suggests a torque
+#: limit (a limited run turns a little harder than the run the estimate is of).
+LATERAL_MARGIN = 1.1
+
+
+def _round(x: float, digits: int, up: bool) -> float:
+    """``x > 0`` rounded up (or down) to ``digits`` significant digits (14.58 -> 15, 1.95 -> 2
+    up to two digits; 59.6 -> 59 down)."""
+    e = math.floor(math.log10(x)) - digits + 1
+    whole = (math.ceil if up else math.floor)(round(x / 10.0**e, 9))
+    return float(f"{whole * 10.0**e:.12g}")
+
+
+@dataclass(frozen=True)
+class TractionEstimate:
+    """The traction a run of the analytic model asks of the floor, against what friction gives.
+
+    Made by :func:`traction_estimate` (the physics is there). All forces in N.
+
+    Attributes
+    ----------
+    friction : float
+        The Coulomb coefficient ``mu`` the demand is measured against.
+    normal_force : tuple of float
+        ``N_i``, the normal load of the right and the left wheel.
+    peak_force : float
+        ``|F_i|`` where the demand is largest relative to its wheel's load.
+    peak_wheel : {"right", "left"}
+        The wheel of :attr:`peak_force`.
+    peak_time : float
+        The time of :attr:`peak_force` (s).
+    friction_needed : float
+        The smallest ``mu`` at which the wheels roll throughout: ``max_t max_i |F_i| / N_i``.
+    lateral_force : float
+        The largest sideways force a wheel needs, ``max_t |lam| / 2`` (the turns').
+    wheel_radius : float
+        ``rho`` (m), for :attr:`torque_limit`.
+    """
+
+    friction: float
+    normal_force: tuple[float, float]
+    peak_force: float
+    peak_wheel: str
+    peak_time: float
+    friction_needed: float
+    lateral_force: float
+    wheel_radius: float
+
+    @property
+    def limit(self) -> float:
+        """``mu N`` of :attr:`peak_wheel`: the largest floor force friction gives it (N)."""
+        return self.friction * self.normal_force[_SIDES.index(self.peak_wheel)]
+
+    @property
+    def ratio(self) -> float:
+        """:attr:`friction_needed` over :attr:`friction`: above 1 the wheels slip."""
+        return self.friction_needed / self.friction
+
+    @property
+    def needed(self) -> str:
+        """:attr:`friction_needed` rounded up to three digits, as text."""
+        return f"{_round(self.friction_needed, 3, up=True):.3g}"
+
+    @property
+    def slips(self) -> bool:
+        """Whether the demand exceeds ``mu N`` somewhere: the wheels will slip."""
+        return self.friction_needed > self.friction
+
+    @property
+    def grip_friction(self) -> float:
+        """The friction :func:`validate` gives the engine for rolling: :data:`GRIP_MARGIN`
+        times :attr:`friction_needed`, rounded up to two digits."""
+        return _round(GRIP_MARGIN * self.friction_needed, 2, up=True)
+
+    @property
+    def torque_limit(self) -> float:
+        r"""A wheel torque the floor holds next to the turns' sideways force (N m):
+        :math:`\rho \sqrt{(\mu \min_i N_i)^2 - (k F_y)^2}` with ``F_y`` :attr:`lateral_force`
+        and ``k`` = :data:`LATERAL_MARGIN`, rounded down to two digits; 0 if the sideways
+        force alone takes all of ``mu N``.
+
+        An estimate from this run, for an ``[actuator] torque_limit``: a limited start reaches
+        the reference later and faster, so it turns a little harder than the unlimited run
+        (``scenarios/paper_circle.toml``: 37.4 N against 35.6 N per wheel); ``k`` leaves
+        room for that.
+        """
+        room = (self.friction * min(self.normal_force)) ** 2 - (
+            LATERAL_MARGIN * self.lateral_force
+        ) ** 2
+        if room <= 0:
+            return 0.0
+        return _round(self.wheel_radius * math.sqrt(room), 2, up=False)
+
+    def _remedies(self, option: str) -> str:
+        torque = (
+            f"limit the torques with [actuator] torque_limit = {self.torque_limit:.3g} N m, "
+            if self.torque_limit > 0
+            else ""
+        )
+        return f"raise {option} (e.g. {option} {self.grip_friction:.3g}), {torque}or start gentler"
+
+    def demand(self) -> str:
+        """The peak demand against ``mu N``, in words (the start of :meth:`summary`)."""
+        return (
+            f"the wheel force the analytic run asks of the floor peaks at {self.peak_force:.3g} N "
+            f"({self.peak_wheel} wheel, t = {self.peak_time:.4g} s) against mu N = "
+            f"{self.limit:.3g} N (mu = {self.friction:.3g})"
+        )
+
+    def summary(self, option: str = "--friction") -> str:
+        """One sentence: the peak demand against ``mu N``, and, if the wheels will slip, the
+        remedies (``option`` names the friction setting in them).
+
+        Examples
+        --------
+        >>> est = TractionEstimate(1.0, (46.3, 46.3), 450.0, "right", 0.0, 9.72, 35.6, 2.0)
+        >>> est.summary()[:80]
+        'the wheel force the analytic run asks of the floor peaks at 450 N (right wheel, '
+        """
+        head = self.demand()
+        if not self.slips:
+            return f"{head}: the wheels can roll (rolling needs mu >= {self.needed})"
+        return (
+            f"{head}: the wheels will slip; rolling needs mu >= {self.needed}: "
+            f"{self._remedies(option)}"
+        )
+
+    def as_dict(self) -> dict[str, Any]:
+        """The fields and the derived values, JSON-ready."""
+        return {
+            **dataclasses.asdict(self),
+            "normal_force": list(self.normal_force),
+            "limit": self.limit,
+            "ratio": self.ratio,
+            "slips": self.slips,
+            "grip_friction": self.grip_friction,
+            "torque_limit": self.torque_limit,
+        }
+
+
+def _positive(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ValueError(f"{name} = {value!r}: must be a real number")
+    v = float(value)
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{name} = {v!r}: must be finite and > 0")
+    return v
+
+
+def traction_estimate(
+    result: SimResult, normal_force: ArrayLike, friction: float
+) -> TractionEstimate:
+    r"""The floor force a run of the analytic model needs at each wheel, against ``mu N``.
+
+    Physics. The analytic wheels are massless, so the torque balance about a wheel's hinge
+    leaves the floor's push along the heading on wheel ``i`` equal to the torque that reaches
+    it less its bearing friction, over the radius:
+
+    .. math:: F_{x,i} = \bigl(\tau_i - \tau_{f,i}(\dot\varphi_i)\bigr) / \rho,
+
+    with ``tau_i`` the torque the wheel receives (:attr:`~nonholo.results.SimResult.tau_applied`:
+    after actuator limits and disturbance) and ``tau_f`` the wheel friction
+    (:meth:`~nonholo.models.Platform.wheel_friction`). Sideways, the floor holds the no-slip
+    constraint with the multiplier ``lam`` of Eq. (1) (:attr:`~nonholo.results.SimResult.lam`),
+    a lateral force at the axle; the two wheels share it, taken as half each
+    (:math:`F_{y,i} = \lambda/2`: the split between two wheels on one axle is statically
+    indeterminate and does not change the motion). A wheel rolls while the Coulomb limit holds
+    (the engine's contacts are isotropic, an elliptic cone):
+
+    .. math:: |F_i| = \sqrt{F_{x,i}^2 + F_{y,i}^2} \le \mu N_i,
+
+    so rolling throughout needs :math:`\mu \ge \max_t \max_i |F_i(t)| / N_i`
+    (:attr:`TractionEstimate.friction_needed`). ``N_i`` is the wheel's share of the weight
+    :math:`m g` (the casters carry the rest); with the engine's centre of mass at floor
+    height (``com_height = 0``) traction moves no load between the contacts, so the rest loads
+    (:func:`wheel_loads`) hold throughout. The estimate is of the run's output samples.
+
+    Parameters
+    ----------
+    result : SimResult
+        One robot's run on a torque-loop plant (a :class:`~nonholo.models.Platform`).
+    normal_force : array_like, shape (2,)
+        ``N_i`` (N), right and left wheel, each finite and > 0.
+    friction : float
+        ``mu``, finite and > 0.
+
+    Returns
+    -------
+    TractionEstimate
+
+    Raises
+    ------
+    ValueError
+        Naming the argument, the value and the rule: a kinematic or batched run, or loads or
+        a friction that are not finite and positive.
+
+    Examples
+    --------
+    >>> import nonholo as nh
+    >>> p = nh.PlatformParams(mass=10.0, inertia=5.0, wheel_radius=0.2, half_track=0.25)
+    >>> res = nh.simulate(nh.Platform(p), nh.controllers.ConstantTorque((2.0, 1.0)),
+    ...                   nh.references.Circle(), (0.0, 0.0, 0.0), t_final=0.1)
+    >>> est = traction_estimate(res, (29.4, 29.4), 1.0)
+    >>> round(est.peak_force, 3), est.peak_wheel, est.slips  # 2 N m / 0.2 m at t = 0
+    (10.0, 'right', False)
+    >>> round(est.friction_needed, 3)  # 10 N / 29.4 N
+    0.34
+    """
+    if not isinstance(result, SimResult) or not isinstance(result.plant, Platform):
+        raise ValueError(
+            f"result = {type(result).__name__}: must be a SimResult of a torque-loop run "
+            "(a Platform plant): the estimate needs its wheel torques"
+        )
+    if result.batched:
+        raise ValueError(f"result: a batch of {result.q.shape[0]} robots; estimate one robot's run")
+    N = np.asarray(normal_force, dtype=float)
+    if N.shape != (2,) or not np.all(np.isfinite(N) & (N > 0)):
+        raise ValueError(
+            f"normal_force = {np.asarray(normal_force).tolist()!r}: must be two finite loads > 0 (N)"
+        )
+    mu = _positive("friction", friction)
+    plant = result.plant
+    rho = float(plant.params.wheel_radius)
+    tau = np.asarray(result.tau_applied, dtype=float)
+    bearing = plant.wheel_friction(plant.wheel_speeds(result.V))
+    f_x = (tau - bearing) / rho
+    f_y = 0.5 * np.asarray(result.lam, dtype=float)[:, None]
+    ratio = np.hypot(f_x, f_y) / N
+    k, i = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+    return TractionEstimate(
+        friction=mu,
+        normal_force=(float(N[0]), float(N[1])),
+        peak_force=float(ratio[k, i] * N[i]),
+        peak_wheel=_SIDES[i],
+        peak_time=float(result.t[k]),
+        friction_needed=float(ratio[k, i]),
+        lateral_force=float(np.max(np.abs(f_y))),
+        wheel_radius=rho,
+    )
+
+
+def wheel_loads(engine: Any) -> np.ndarray:
+    """Normal load on each wheel (N, right and left) of an engine plant at rest.
+
+    Read from the engine's own model: the contact forces of
+    :meth:`~nonholo.engines.mujoco.MujocoPlatform.initial_data`'s settled rest state
+    (:meth:`~nonholo.engines.mujoco.MujocoPlatform.wheel_diagnostics`). With the centre of
+    mass ``c`` ahead of the axle, the front caster takes ``m g c / L`` and the wheels share
+    the rest (29.4 N each for 10 kg, ``c = 0.1`` m, ``L = 0.25`` m); with ``c = 0`` the soft
+    casters still take a little (2.8 N each for ``scenarios/paper_circle.toml``'s robot,
+    whose wheels carry 46.3 N of the 49.05 N half-weight).
+
+    Parameters
+    ----------
+    engine : MujocoPlatform
+        The engine plant.
+
+    Returns
+    -------
+    numpy.ndarray, shape (2,)
+    """
+    return np.asarray(engine.wheel_diagnostics(engine.initial_data((0.0, 0.0, 0.0)))[2], float)
 
 
 def _engine_plant(scenario: Scenario, engine: str, options: dict[str, Any]) -> Any:
@@ -48,7 +346,7 @@ def _engine_plant(scenario: Scenario, engine: str, options: dict[str, Any]) -> A
     return MujocoPlatform.from_platform(plant, **options)
 
 
-def _runs(scenario: Scenario, engine_plant: Any) -> tuple[SimResult, Any, dict[str, Any]]:
+def _analytic_run(scenario: Scenario) -> tuple[SimResult, dict[str, Any]]:
     from nonholo.simulate import simulate
 
     sim = dict(scenario.sim)
@@ -57,16 +355,59 @@ def _runs(scenario: Scenario, engine_plant: Any) -> tuple[SimResult, Any, dict[s
     analytic = simulate(
         scenario.plant, scenario.controller, scenario.reference, scenario.q0, scenario.V0, **sim
     )
-    engine_sim = {**sim, "method": "rk4"}
-    res = simulate(
+    return analytic, sim
+
+
+def _engine_run(scenario: Scenario, engine_plant: Any, sim: dict[str, Any]) -> Any:
+    from nonholo.simulate import simulate
+
+    return simulate(
         engine_plant,
         scenario.controller,
         scenario.reference,
         scenario.q0,
         scenario.V0,
-        **engine_sim,
+        **{**sim, "method": "rk4"},
     )
-    return analytic, res, sim
+
+
+def _traction(
+    scenario: Scenario,
+    engine: str,
+    options: dict[str, Any],
+    plant: Any,
+    analytic: SimResult,
+) -> tuple[Any, TractionEstimate, dict[str, Any]]:
+    """The engine plant to run, its traction estimate and the report's ``traction`` entry."""
+    estimate = traction_estimate(analytic, wheel_loads(plant), plant.friction)
+    if "friction" in options:
+        source, note = "given", estimate.summary()
+        if estimate.slips:
+            log.warning("%s: %s", scenario.source, note)
+    elif estimate.slips:
+        before = estimate
+        plant = _engine_plant(scenario, engine, {**options, "friction": before.grip_friction})
+        estimate = traction_estimate(analytic, wheel_loads(plant), plant.friction)
+        source = "raised"
+        torque = (
+            f"limit the torques with [actuator] torque_limit = {before.torque_limit:.3g} N m or "
+            if before.torque_limit > 0
+            else ""
+        )
+        note = (
+            f"friction raised from the engine's default {before.friction:.3g} to "
+            f"{plant.friction:.3g}: {before.demand()}, and rolling needs mu >= "
+            f"{before.needed}. The analytic model's wheels roll whatever the "
+            f"torque, so validate gives the engine's floor that traction ({GRIP_MARGIN:g} x the "
+            f"need) and compares the dynamics. On a floor of mu = {before.friction:.3g} these "
+            f"wheels would slip (--friction {before.friction:.3g} runs that floor); to stay "
+            f"within it, {torque}start gentler"
+        )
+        log.warning("%s: %s", scenario.source, note)
+    else:
+        source, note = "default", estimate.summary()
+    entry = {**estimate.as_dict(), "friction_source": source, "note": note}
+    return plant, estimate, entry
 
 
 def validate(scenario: Scenario, engine: str = "mujoco", **engine_options: Any) -> dict[str, Any]:
@@ -88,9 +429,13 @@ def validate(scenario: Scenario, engine: str = "mujoco", **engine_options: Any) 
     dict
         ``differences`` (per state: ``max`` and ``rms`` of engine minus model over time),
         ``engine_diagnostics`` (maximum lateral and longitudinal slip speed, maximum
-        constraint violation, the predicted soft-contact creep, minimum wheel normal force),
-        ``settings`` (engine and simulation), and the two results under ``results``
-        (``analytic``, ``engine``; not JSON, left out by :func:`write_validation`).
+        constraint violation, the predicted soft-contact creep, minimum wheel normal force,
+        and ``slip``: where the engine's wheels began to slip, in words, "" if they rolled
+        throughout; :func:`~nonholo.engines.mujoco.slip_account`), ``traction`` (:meth:`TractionEstimate.as_dict` of the analytic run against the
+        engine's friction and wheel loads, ``friction_source``: ``"default"``, ``"given"`` or
+        ``"raised"``, and the ``note`` that says it), ``settings`` (engine and simulation),
+        and the two results under ``results`` (``analytic``, ``engine``; not JSON, left out
+        by :func:`write_validation`).
 
     Raises
     ------
@@ -98,7 +443,18 @@ def validate(scenario: Scenario, engine: str = "mujoco", **engine_options: Any) 
         For an unknown engine, a scenario the engine cannot run, or invalid engine options
         (checked by nonholo before any MJCF is built).
     SimulationError
-        If either run leaves the finite numbers.
+        If either run leaves the finite numbers; from the engine, with the slip it measured
+        and the traction estimate.
+
+    Notes
+    -----
+    The traction the analytic run asks of the floor is estimated before the engine runs
+    (:func:`traction_estimate`, against :func:`wheel_loads`). Without a ``friction`` option,
+    if the engine's default friction cannot hold the wheels, the engine gets
+    :attr:`TractionEstimate.grip_friction` instead (the analytic model's wheels roll whatever
+    the torque: the comparison is of the dynamics) and a warning says so; with ``friction``
+    given, it is kept and a warning says the wheels will slip. The warnings go to the
+    ``nonholo.validate`` logger (stderr under the ``nonholo`` command).
 
     Examples
     --------
@@ -111,8 +467,20 @@ def validate(scenario: Scenario, engine: str = "mujoco", **engine_options: Any) 
     >>> report["differences"]["v"]["max"] < 1e-2
     True
     """
-    plant = _engine_plant(scenario, engine, engine_options)
-    analytic, res, sim = _runs(scenario, plant)
+    plant = _engine_plant(scenario, engine, engine_options)  # options checked before any run
+    analytic, sim = _analytic_run(scenario)
+    plant, estimate, traction = _traction(scenario, engine, engine_options, plant, analytic)
+    try:
+        res = _engine_run(scenario, plant, sim)
+    except SimulationError as exc:
+        why = (
+            estimate.summary()
+            if estimate.slips
+            else f"{estimate.demand()}: within the limit by this estimate"
+        )
+        raise SimulationError(
+            f"{exc}. Traction: {why}", time=exc.time, robot=exc.robot, quantity=exc.quantity
+        ) from exc
     diff = {
         "x": res.q[:, 0] - analytic.q[:, 0],
         "y": res.q[:, 1] - analytic.q[:, 1],
@@ -128,9 +496,20 @@ def validate(scenario: Scenario, engine: str = "mujoco", **engine_options: Any) 
         "max": float(np.max(np.hypot(diff["x"], diff["y"]))),
         "rms": float(np.sqrt(np.mean(diff["x"] ** 2 + diff["y"] ** 2))),
     }
-    from nonholo.engines.mujoco import soft_contact_creep
+    from nonholo.engines.mujoco import slip_account, soft_contact_creep
 
     creep = soft_contact_creep(res.V, plant.timestep)
+    slip = slip_account(
+        res.t,
+        res.V,
+        res.slip_lateral,
+        res.slip_longitudinal,
+        res.normal_force,
+        half_track=float(plant.params.half_track),
+        timestep=plant.timestep,
+    )
+    if slip:
+        log.warning("%s: in %s %s", scenario.source, engine, slip)
     diagnostics = {
         "max_lateral_slip": float(np.max(np.abs(res.slip_lateral))),
         "rms_lateral_slip": float(np.sqrt(np.mean(res.slip_lateral**2))),
@@ -139,12 +518,14 @@ def validate(scenario: Scenario, engine: str = "mujoco", **engine_options: Any) 
         "max_soft_contact_creep": float(np.max(creep)),
         "min_wheel_normal_force": float(np.min(res.normal_force)),
         "max_wheel_normal_force": float(np.max(res.normal_force)),
+        "slip": slip,
     }
     return {
         "scenario": scenario.source,
         "engine": engine,
         "differences": differences,
         "engine_diagnostics": diagnostics,
+        "traction": traction,
         "settings": {
             "engine": res.info["engine"],
             "simulation": {k: v for k, v in sim.items()},
