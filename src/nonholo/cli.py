@@ -531,7 +531,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory (created if missing)")
     p.add_argument("--timestep", type=float, default=None, help="engine step (s) [0.0005]")
     p.add_argument(
-        "--friction", type=float, default=None, help="wheel-floor Coulomb coefficient [1.0]"
+        "--friction",
+        type=float,
+        default=None,
+        help="wheel-floor Coulomb coefficient [1.0, raised to what rolling needs, with a warning]",
     )
     p.add_argument("--format", choices=("png", "pdf", "svg"), default="png", help="plot format")
     p.set_defaults(func=_cmd_validate)
