@@ -53,7 +53,10 @@ def test_simulate_writes_results_and_plots(
         assert z["q"].shape == (201, 3)
         assert z["tau"].shape == (201, 2)
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["final_position_error"] < 1.5
+    # From |e(0)| = sqrt(2) m (q(0) = (-1, -1, 0)) this is the paper's torque loop, whose error
+    # halves about every 0.5 s (0.80, 0.30, 0.13 m at 0.5, 1, 1.5 s): 0.0646 m at t = 2 s.
+    # 5 % of the start error fails a loop that got there even 0.1 s later (0.075 m at 1.9 s).
+    assert metrics["final_position_error"] < 0.05 * np.sqrt(2.0)
     assert not list(out.glob(".*tmp"))  # atomic writes leave no temporary files
     assert "wrote" in capsys.readouterr().out
 

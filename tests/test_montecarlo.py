@@ -21,7 +21,6 @@ from nonholo.cli import main
 from nonholo.exceptions import ScenarioError
 from nonholo.montecarlo import (
     MonteCarloError,
-    ProgressBar,
     build_samples,
     plan_from_text,
     read_samples,
@@ -522,15 +521,42 @@ def test_a_bad_dask_address_or_scheduler_file_is_refused_at_once(
     assert not (tmp_path / "out").exists()
 
 
-def test_progress_bar_reports_rate_and_eta() -> None:
-    buf = io.StringIO()  # not a TTY: log lines at most every `every` s, and the last one
-    bar = ProgressBar(10, buf, every=3600.0)
-    for k in range(1, 11):
-        bar(k)
-    text = buf.getvalue().splitlines()
-    assert len(text) == 2
-    assert text[0].startswith("nonholo montecarlo: [###...") and " 1/10 " in text[0]
-    assert " 10/10 " in text[1] and "samples/s ETA 0m00s" in text[1]
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_run_counts_its_samples_on_a_terminal_and_logs_them_elsewhere(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    from nonholo._progress import Progress
+
+    term = _Terminal()
+    run_montecarlo(
+        plan(6),
+        tmp_path / "tty",
+        workers=1,
+        figures=False,
+        make_progress=lambda n: Progress(n, "nonholo montecarlo", "samples", stream=term),
+    )
+    drawn = term.getvalue()
+    assert "nonholo montecarlo" in drawn and "6/6" in drawn and "samples/s" in drawn
+    assert drawn.endswith("\n")  # the bar closed itself at the last sample
+    plain = io.StringIO()  # not a terminal: nothing drawn, one log line at the end
+    with caplog.at_level("INFO", logger="nonholo"):
+        run_montecarlo(
+            plan(6),
+            tmp_path / "log",
+            workers=1,
+            figures=False,
+            make_progress=lambda n: Progress(
+                n, "nonholo montecarlo", "samples", stream=plain, every=3600.0
+            ),
+        )
+    assert plain.getvalue() == ""
+    logged = [r.getMessage() for r in caplog.records if "nonholo montecarlo" in r.getMessage()]
+    assert logged[-1].startswith("nonholo montecarlo: 6/6 samples, ") and "ETA 0m00s" in logged[-1]
+    assert len(logged) <= 2  # the first count and the last, with `every` an hour
 
 
 def test_shipped_example_parses() -> None:

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import NoReturn
 
 from nonholo import __version__
+from nonholo._progress import Progress, close_open, closing_bars, quiet
 
 __all__ = ["main"]
 
@@ -72,9 +73,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         raise InputError(str(exc)) from None
     overrides = {} if args.fast is None else {"fast": args.fast}
+    bar = Progress(2 if args.no_plots else 3, "nonholo simulate", unit="steps")
+    bar.step("simulating")
     try:
         res = scenario.run(**overrides)
     except SimulationError as exc:
+        bar.close(completed=False)
         print(f"nonholo simulate: {exc}", file=sys.stderr)
         return 1
     except ValueError as exc:
@@ -84,9 +88,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if not args.no_plots:
         from nonholo.viz.plots import figure_png, plot_result
 
+        bar.step("plotting")
         # a result with its own plots (the mobile manipulator's) draws them
         plots = res.figures() if hasattr(res, "figures") else plot_result(res)
         figures = {f"{k}.{args.format}": figure_png(fig, args.format) for k, fig in plots.items()}
+    bar.step("writing files")
     res.save(out)
     for name, data in figures.items():
         atomic_write_bytes(out / name, data)
@@ -97,6 +103,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         )
         + "\n",
     )
+    bar.close()
     m = res.metrics
     if not res.batched and "ee_rms_error" in m:
         print(
@@ -139,6 +146,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     _check_out(out)
+    bar = Progress(4 + (args.animate is not None), "nonholo paper", unit="stages")
     try:
         setup = PaperSetup(
             com_offset=args.com_offset,
@@ -150,12 +158,14 @@ def _cmd_paper(args: argparse.Namespace) -> int:
             t_final=args.t_final,
             dt=args.dt,
         )
-        run = run_paper(setup)
+        run = run_paper(setup, progress=bar.step)
     except SimulationError as exc:
+        bar.close(completed=False)
         print(f"nonholo paper: {exc}", file=sys.stderr)
         return 1
     except ValueError as exc:
         raise InputError(_option_message(str(exc))) from None
+    bar.step("metrics and figures")
     metrics = paper_metrics(run)
     figures = {
         f"{k}.{args.format}": figure_png(f, args.format)
@@ -167,10 +177,12 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 
         # rendered (atomically) before anything else is written: a failure leaves nothing
         animation = f"animation.{args.animate}"
+        bar.step("animation")
         try:
             animate(run.torque, out / animation)
         except ValueError as exc:
             raise InputError(f"--animate: {exc}") from None
+    bar.step("writing files")
     run.kinematic.save(out / "kinematic_loop")
     run.torque.save(out / "torque_loop")
     for name, data in figures.items():
@@ -179,6 +191,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
     atomic_write_text(
         out / "REPORT.md", paper_report(run, metrics, args.format, animation=animation)
     )
+    bar.close()
     ref = metrics["reference"]
     print(
         f"Section 5 circle: radius {ref['radius']:.6g} m, centre "
@@ -231,16 +244,23 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     for opt, val in (("--attraction", args.attraction), ("--converged", args.converged)):
         if val is not None and not (val > 0 and math.isfinite(val)):
             raise InputError(f"{opt} = {val!r}: must be finite and > 0")
+    bar = Progress(len(names), "nonholo compare", unit="controllers")
     try:
-        results = compare(scenario, names, progress=lambda n: log.info("running %s", n))
+        results = compare(scenario, names, progress=bar.step)
     except SimulationError as exc:
+        bar.close(completed=False)
         print(f"nonholo compare: {exc}", file=sys.stderr)
         return 1
     except ValueError as exc:
         raise InputError(str(exc)) from None
+    bar.close()
     metrics = comparison_metrics(results)
     if args.attraction is not None:
-        radii = attraction_radii(scenario, names, args.attraction, converged=args.converged)
+        bar = Progress(len(names), "nonholo compare --attraction", unit="controllers")
+        radii = attraction_radii(
+            scenario, names, args.attraction, converged=args.converged, progress=bar.step
+        )
+        bar.close()
         metrics = add_attraction(metrics, radii)
     figs = {
         f"{k}.{args.format}": figure_png(f, args.format)
@@ -364,7 +384,10 @@ def _cmd_equations(args: argparse.Namespace) -> int:
         raise InputError(
             "nonholo equations needs sympy: pip install 'nonholo[symbolic]' (from a checkout: pip install '.[symbolic]')"
         ) from None
-    print(latex_report(args.model))
+    bar = Progress(2, "nonholo equations", unit="steps")
+    text = latex_report(args.model, progress=bar.step)
+    bar.close()
+    print(text)
     return 0
 
 
@@ -373,7 +396,6 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
     from nonholo.montecarlo import (
         MonteCarloError,
         MonteCarloRunError,
-        ProgressBar,
         load_plan,
         run_montecarlo,
     )
@@ -392,11 +414,12 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
             resume=args.resume,
             workers=args.workers,
             dask=args.dask,
-            make_progress=lambda total: ProgressBar(total),
+            make_progress=lambda total: Progress(total, "nonholo montecarlo", unit="samples"),
         )
     except (ScenarioError, MonteCarloError) as exc:
         raise InputError(str(exc)) from None
     except MonteCarloRunError as exc:
+        close_open()
         print(f"nonholo montecarlo: {exc}", file=sys.stderr)
         return 1
     c = summary["counts"]
@@ -438,11 +461,15 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 1
 
 
+_QUIET_HELP = "no progress bars or notices on stderr (they are shown only on a terminal)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``nonholo`` argument parser."""
     parser = _Parser(prog="nonholo", description=__doc__.split("\n\n")[0])
     parser.add_argument("--version", action="version", version=f"nonholo {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")
+    parser.add_argument("-q", "--quiet", action="store_true", help=_QUIET_HELP)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("simulate", help="run a scenario file and write results and plots")
@@ -581,6 +608,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sample", type=int, required=True, help="sample index")
     p.add_argument("--out", help="where to write its results [DIR/replay/sample_K]")
     p.set_defaults(func=_cmd_replay)
+    for p in sub.choices.values():  # --quiet after the subcommand too (nonholo paper --quiet)
+        p.add_argument(
+            "-q", "--quiet", action="store_true", default=argparse.SUPPRESS, help=_QUIET_HELP
+        )
     return parser
 
 
@@ -595,7 +626,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(levelname)s %(name)s: %(message)s",
     )
     try:
-        return int(args.func(args))
+        with quiet(args.quiet), closing_bars():  # an error closes the bars before its line
+            return int(args.func(args))
     except InputError as exc:
         print(f"nonholo {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -27,6 +27,7 @@ import matplotlib as mpl
 import numpy as np
 from matplotlib.figure import Figure
 
+from nonholo._validation import show
 from nonholo.controllers.backstepping import Backstepping
 from nonholo.controllers.base import KinematicController, TorqueController
 from nonholo.exceptions import ScenarioError
@@ -115,7 +116,7 @@ def velocity_law_builder(name: str) -> Builder:
             law = _build(sc, name, entry, **extra)
         return _in_scenario_loop(sc, law)
 
-    build.__doc__ = f"The velocity law {name!r} in the scenario's loop."
+    build.__doc__ = f"The velocity law {show(name)} in the scenario's loop."
     return build
 
 
@@ -131,7 +132,7 @@ def torque_law_builder(name: str) -> Builder:
     def build(sc: Scenario) -> tuple[Any, Any]:
         entry = TORQUE_LAWS[name]
         if not isinstance(sc.plant, Platform):
-            raise ValueError(f"{name!r} is a torque controller: the scenario has torque = 'none'")
+            raise ValueError(f"{show(name)} is a torque controller: the scenario has torque = 'none'")
         c = sc.controller
         if not _compare_table(sc, name) and _is_instance(c, entry.factory):
             return sc.plant, c
@@ -143,7 +144,7 @@ def torque_law_builder(name: str) -> Builder:
             extra["k4"] = c.k4
         return sc.plant, _build(sc, name, entry, **extra)
 
-    build.__doc__ = f"The torque law {name!r} on the scenario's plant."
+    build.__doc__ = f"The torque law {show(name)} on the scenario's plant."
     return build
 
 
@@ -228,7 +229,7 @@ def compare(
     unknown = [n for n in names if n not in CONTROLLERS]
     if unknown:
         raise ValueError(
-            f"--controllers: unknown controller {unknown[0]!r} (known: {', '.join(CONTROLLERS)})"
+            f"--controllers: unknown controller {show(unknown[0])} (known: {', '.join(CONTROLLERS)})"
         )
     if not isinstance(scenario.plant, Platform | KinematicPlatform):
         raise ValueError(
@@ -268,6 +269,7 @@ def attraction_radii(
     n_directions: int = 8,
     tol: float = 0.05,
     converged: float = 1e-3,
+    progress: Callable[[str], None] | None = None,
 ) -> dict[str, np.ndarray]:
     """Largest initial position error (m) from which each controller converges, per direction.
 
@@ -276,6 +278,7 @@ def attraction_radii(
     the scenario's horizon, to a bracket of ``tol`` (m); converged means
     ``|e(t_final)| < converged`` (under a persistent disturbance, which leaves a residual error,
     pass a bound above that residual: the radius is then that of ultimate boundedness).
+    ``progress``, if given, is called with each controller's name as its search starts.
     """
     from nonholo.analysis.attraction import region_of_attraction, tracking_converges
 
@@ -283,6 +286,8 @@ def attraction_radii(
     directions = np.column_stack([np.cos(angles), np.sin(angles), np.zeros(n_directions)])
     out = {}
     for name in names:
+        if progress is not None:
+            progress(name)
         plant, controller = CONTROLLERS[name](scenario)
         V0 = scenario.V0 if isinstance(plant, Platform) else None
         converges = tracking_converges(

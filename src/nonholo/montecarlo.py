@@ -47,16 +47,16 @@ import logging
 import math
 import multiprocessing
 import os
-import sys
-import time
 import tomllib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 
+from nonholo._progress import set_quiet
+from nonholo._validation import show
 from nonholo.exceptions import ScenarioError, SimulationError
 from nonholo.results import SimResult, _jsonable, atomic_write_bytes, atomic_write_text
 from nonholo.scenario import Scenario, _Reader, parse_scenario
@@ -73,7 +73,6 @@ __all__ = [
     "MonteCarloPlan",
     "MonteCarloRunError",
     "MonteCarloSettings",
-    "ProgressBar",
     "Replay",
     "Sample",
     "build_samples",
@@ -173,16 +172,16 @@ def _settings(
     blk = r.integer("block", 64) if block is None else block
     worst = r.integer("worst", 5)
     if not tol > 0:
-        r.fail(f"[montecarlo] tolerance = {tol!r}: must be > 0")
+        r.fail(f"[montecarlo] tolerance = {show(tol)}: must be > 0")
     if not 0 <= settle_by <= t_final:
-        r.fail(f"[montecarlo] settle_by = {settle_by!r}: must be in [0, t_final = {t_final!r}]")
+        r.fail(f"[montecarlo] settle_by = {show(settle_by)}: must be in [0, t_final = {show(t_final)}]")
     if not above > tol:
-        r.fail(f"[montecarlo] diverge_above = {above!r}: must be > tolerance = {tol!r}")
+        r.fail(f"[montecarlo] diverge_above = {show(above)}: must be > tolerance = {show(tol)}")
     if isinstance(blk, bool) or not isinstance(blk, int) or blk < 1:
         what = "--block" if block is not None else "[montecarlo] block"
-        r.fail(f"{what} = {blk!r}: must be a whole number >= 1")
+        r.fail(f"{what} = {show(blk)}: must be a whole number >= 1")
     if worst < 0:
-        r.fail(f"[montecarlo] worst = {worst!r}: must be >= 0")
+        r.fail(f"[montecarlo] worst = {show(worst)}: must be >= 0")
     return MonteCarloSettings(tol, settle_by, above, blk, worst)
 
 
@@ -241,7 +240,7 @@ def plan_from_text(
     """
     for name, v, lo in (("n", n, 1), ("seed", seed, 0)):
         if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo:
-            raise MonteCarloError(f"{name} = {v!r}: must be a whole number >= {lo}")
+            raise MonteCarloError(f"{name} = {show(v)}: must be a whole number >= {lo}")
     try:
         raw = tomllib.loads(text.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
@@ -264,7 +263,7 @@ def plan_from_text(
 
         if controller not in CONTROLLERS:
             raise MonteCarloError(
-                f"--controller {controller!r}: unknown controller (known: {', '.join(CONTROLLERS)})"
+                f"--controller {show(controller)}: unknown controller (known: {', '.join(CONTROLLERS)})"
             )
         try:
             nominal = _with_controller(nominal, controller)
@@ -315,7 +314,7 @@ def build_samples(plan: MonteCarloPlan, indices: Iterable[int]) -> list[Sample]:
     for k in indices:
         seq = sample_sequence(plan.seed, k)
         raw, values = sample_raw(plan.raw, plan.uncertain, seq)
-        drawn = ", ".join(f"{p} = {v!r}" for p, v in values.items())
+        drawn = ", ".join(f"{p} = {show(v)}" for p, v in values.items())
         try:
             sc = parse_scenario(raw, plan.source)
             if plan.controller is not None:
@@ -594,7 +593,13 @@ class _Serial:
 class _Pool:
     def __init__(self, workers: int) -> None:
         # spawn: numba's threads may be running in this process, and fork does not copy them
-        self.pool = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+        # quiet workers: the parent's bar shows the progress (a worker's notices would break it)
+        self.pool = cf.ProcessPoolExecutor(
+            workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=set_quiet,
+            initargs=(True,),
+        )
         self.slots = 2 * workers
 
     def submit(self, fn: Callable[[Any], Any], arg: Any) -> Any:
@@ -678,52 +683,6 @@ class _Dask:
         self.client.close()
 
 
-# ---------------------------------------------------------------------- progress
-class ProgressBar:
-    """Done/total, rate (samples/s) and ETA on a stream: a redrawn bar on a TTY, else a log
-    line at most every ``every`` seconds and at the end.
-
-    Parameters
-    ----------
-    total : int
-        Samples to run in this session.
-    stream : file, optional
-        Default ``sys.stderr``.
-    every : float
-        Seconds between log lines when the stream is not a TTY.
-    """
-
-    def __init__(self, total: int, stream: IO[str] | None = None, every: float = 10.0) -> None:
-        self.total, self.stream, self.every = total, stream or sys.stderr, every
-        self.start = time.monotonic()
-        self.last = -math.inf
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-
-    def line(self, done: int) -> str:
-        """The progress text for ``done`` samples."""
-        elapsed = max(time.monotonic() - self.start, 1e-9)
-        rate = done / elapsed
-        eta = (self.total - done) / rate if rate > 0 else math.inf
-        width = 30
-        fill = int(width * done / self.total) if self.total else width
-        eta_s = "?" if not math.isfinite(eta) else f"{int(eta) // 60}m{int(eta) % 60:02d}s"
-        return (
-            f"[{'#' * fill}{'.' * (width - fill)}] {done}/{self.total} "
-            f"{rate:.3g} samples/s ETA {eta_s}"
-        )
-
-    def __call__(self, done: int) -> None:
-        now = time.monotonic()
-        final = done >= self.total
-        if self.tty:
-            self.stream.write("\r" + self.line(done) + ("\n" if final else ""))
-            self.stream.flush()
-        elif final or now - self.last >= self.every:
-            self.last = now
-            self.stream.write("nonholo montecarlo: " + self.line(done) + "\n")
-            self.stream.flush()
-
-
 # ---------------------------------------------------------------------- files
 def read_samples(path: str | os.PathLike[str]) -> tuple[list[dict[str, Any]], int]:
     """The complete records of a ``samples.jsonl`` and the byte length they occupy.
@@ -805,7 +764,7 @@ def _check_resume(plan: MonteCarloPlan, out: Path) -> None:
         if stored.get(key) != mine:
             raise MonteCarloError(
                 f"--resume: {label} differs from the stored run in {out} "
-                f"({key} = {stored.get(key)!r} there, {mine!r} now)"
+                f"({key} = {show(stored.get(key))} there, {show(mine)} now)"
             )
 
 
@@ -874,7 +833,7 @@ def run_montecarlo(
     """
     out = Path(out)
     if workers is not None and (isinstance(workers, bool) or workers < 1):
-        raise MonteCarloError(f"workers = {workers!r}: must be a whole number >= 1")
+        raise MonteCarloError(f"workers = {show(workers)}: must be a whole number >= 1")
     if resume:
         _check_resume(plan, out)
         done, valid = read_samples(out / "samples.jsonl")
@@ -885,7 +844,7 @@ def run_montecarlo(
         ]
         if bad:
             raise MonteCarloError(
-                f"{out}/samples.jsonl: sample index {bad[0]!r} is not in [0, {plan.n})"
+                f"{out}/samples.jsonl: sample index {show(bad[0])} is not in [0, {plan.n})"
             )
     else:
         if out.exists() and (not out.is_dir() or any(out.iterdir())):

@@ -9,6 +9,7 @@ paper leaves out, the defaults of ``docs/NOTES.md``, each stated in the report.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -16,6 +17,7 @@ import matplotlib as mpl
 import numpy as np
 from matplotlib.figure import Figure
 
+from nonholo._validation import show
 from nonholo.controllers.backstepping import Backstepping
 from nonholo.controllers.velocity_gain import VelocityGain
 from nonholo.models.kinematic import KinematicPlatform
@@ -129,15 +131,15 @@ class PaperSetup:
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
-            raise ValueError(f"model = {self.model!r}: must be one of {', '.join(MODELS)}")
+            raise ValueError(f"model = {show(self.model)}: must be one of {', '.join(MODELS)}")
         if len(self.start) != 3 or not all(math.isfinite(float(s)) for s in self.start):
-            raise ValueError(f"start = {self.start!r}: must be 3 finite numbers (x, y, theta)")
+            raise ValueError(f"start = {show(self.start)}: must be 3 finite numbers (x, y, theta)")
         for name in ("t_final", "dt"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name.replace('_', '-')} = {v!r}: must be finite and > 0")
+                raise ValueError(f"{name.replace('_', '-')} = {show(v)}: must be finite and > 0")
         if not math.isfinite(self.com_offset):
-            raise ValueError(f"com-offset = {self.com_offset!r}: must be finite")
+            raise ValueError(f"com-offset = {show(self.com_offset)}: must be finite")
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,8 +152,26 @@ class PaperRun:
     reference: Circle
 
 
-def run_paper(setup: PaperSetup | None = None, fast: bool | None = None) -> PaperRun:
+def run_paper(
+    setup: PaperSetup | None = None,
+    fast: bool | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> PaperRun:
     """Run Section 5's circle for both loops.
+
+    Parameters
+    ----------
+    setup : PaperSetup, optional
+        The settings (default: the paper's, with NOTES.md's choices for what it leaves out).
+    fast : bool or None
+        Passed on to :func:`nonholo.simulate`.
+    progress : callable, optional
+        Called with the name of each run (``"kinematic loop"``, ``"torque loop"``) as it
+        starts, for example :meth:`nonholo._progress.Progress.step`.
+
+    Returns
+    -------
+    PaperRun
 
     Raises
     ------
@@ -171,7 +191,10 @@ def run_paper(setup: PaperSetup | None = None, fast: bool | None = None) -> Pape
     law = VelocityGain(k1=s.k1, k2=s.k2)
     ref = Circle(v=PAPER_VALUES["v_r"], omega=PAPER_VALUES["w_r"], start=PAPER_VALUES["q_r0"])
     common = {"t_final": s.t_final, "dt": s.dt, "fast": fast}
+    step = progress if progress is not None else (lambda name: None)
+    step("kinematic loop")
     kin = simulate(KinematicPlatform(com_offset=s.com_offset), law, ref, q0=s.start, **common)
+    step("torque loop")
     tor = simulate(
         plant, Backstepping(law, model=plant, k4=s.k4), ref, q0=s.start, V0=(0.0, 0.0), **common
     )

@@ -76,7 +76,7 @@ from typing import Any
 
 import numpy as np
 
-from nonholo._validation import positive_number
+from nonholo._validation import positive_number, show
 from nonholo.controllers.adaptive import AdaptiveBackstepping
 from nonholo.controllers.backstepping import Backstepping
 from nonholo.controllers.base import KinematicController, TorqueController
@@ -405,7 +405,7 @@ class _Reader:
         self.data = data
         unknown = [k for k in data if k not in allowed]
         if unknown:
-            self.fail(f"[{table}] unknown key {unknown[0]!r} (known keys: {', '.join(allowed)})")
+            self.fail(f"[{table}] unknown key {show(unknown[0])} (known keys: {', '.join(allowed)})")
 
     def fail(self, message: str) -> None:
         raise ScenarioError(f"{self.source}: {message}")
@@ -420,9 +420,9 @@ class _Reader:
             return float(default)  # type: ignore[arg-type]
         v = self.data[key]
         if isinstance(v, bool) or not isinstance(v, int | float):
-            self.fail(f"[{self.table}] {key} = {v!r}: must be a number")
+            self.fail(f"[{self.table}] {key} = {show(v)}: must be a number")
         if not math.isfinite(v):
-            self.fail(f"[{self.table}] {key} = {v!r}: must be finite")
+            self.fail(f"[{self.table}] {key} = {show(v)}: must be finite")
         return float(v)
 
     def seed(self, key: str) -> Any:
@@ -436,7 +436,7 @@ class _Reader:
         )
         if not (ok_int or ok_list):
             self.fail(
-                f"[{self.table}] {key} = {v!r}: must be a whole number >= 0, or a non-empty list "
+                f"[{self.table}] {key} = {show(v)}: must be a whole number >= 0, or a non-empty list "
                 "of them (one per robot)"
             )
         return v if ok_int else np.array(v, dtype=np.int64)
@@ -444,7 +444,7 @@ class _Reader:
     def integer(self, key: str, default: int) -> int:
         v = self.data.get(key, default)
         if isinstance(v, bool) or not isinstance(v, int):
-            self.fail(f"[{self.table}] {key} = {v!r}: must be a whole number")
+            self.fail(f"[{self.table}] {key} = {show(v)}: must be a whole number")
         return int(v)
 
     def string(self, key: str, default: str | None, choices: tuple[str, ...]) -> str:
@@ -457,7 +457,7 @@ class _Reader:
         v = self.data[key]
         if not isinstance(v, str) or v not in choices:
             self.fail(
-                f"[{self.table}] {key} = {v!r}: must be one of {', '.join(map(repr, choices))}"
+                f"[{self.table}] {key} = {show(v)}: must be one of {', '.join(map(repr, choices))}"
             )
         return v
 
@@ -468,9 +468,9 @@ class _Reader:
             or len(v) != size
             or any(isinstance(x, bool) or not isinstance(x, int | float) for x in v)
         ):
-            self.fail(f"[{self.table}] {key} = {v!r}: must be a list of {size} numbers")
+            self.fail(f"[{self.table}] {key} = {show(v)}: must be a list of {size} numbers")
         if not all(math.isfinite(x) for x in v):
-            self.fail(f"[{self.table}] {key} = {v!r}: must be finite")
+            self.fail(f"[{self.table}] {key} = {show(v)}: must be finite")
         return tuple(float(x) for x in v)
 
     def starts(self, key: str, default: tuple[float, ...]) -> Any:
@@ -496,7 +496,7 @@ class _Reader:
             for p in v
         )
         if not ok:
-            self.fail(f"[{self.table}] {key} = {v!r}: must be a list of [x, y] pairs of numbers")
+            self.fail(f"[{self.table}] {key} = {show(v)}: must be a list of [x, y] pairs of numbers")
         return [(float(p[0]), float(p[1])) for p in v]
 
     def value(self, key: str, spec: Key) -> Any:
@@ -512,7 +512,7 @@ class _Reader:
             return self.points(key)
         if spec.kind == "choice":
             return self.string(key, default, spec.choices)
-        raise AssertionError(f"unknown key kind {spec.kind!r}")  # a registry mistake, not input
+        raise AssertionError(f"unknown key kind {show(spec.kind)}")  # a registry mistake, not input
 
     def build_entry(self, entry: Entry, **extra: Any) -> Any:
         """Build a registry entry from this table's keys."""
@@ -568,7 +568,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
     kind = rtab.get("type")
     if not isinstance(kind, str) or kind not in REFERENCES:
         raise ScenarioError(
-            f"{source}: [reference] type = {kind!r}: must be one of "
+            f"{source}: [reference] type = {show(kind)}: must be one of "
             f"{', '.join(map(repr, REFERENCES))}"
         )
     rr = _Reader(source, "reference", rtab, ("type", *REFERENCES[kind].keys))
@@ -580,16 +580,16 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
     law_name = ctab.get("kinematic", "velocity_gain")
     if not isinstance(law_name, str) or law_name not in KINEMATIC_LAWS:
         raise ScenarioError(
-            f"{source}: [controller] kinematic = {law_name!r}: must be one of "
+            f"{source}: [controller] kinematic = {show(law_name)}: must be one of "
             f"{', '.join(map(repr, KINEMATIC_LAWS))}"
         )
     law_entry = KINEMATIC_LAWS[law_name]
     posture = law_name in POSTURE_LAWS
     if posture != isinstance(reference, Pose):
         why = (
-            f"kinematic = {law_name!r} stabilises a goal pose: use [reference] type = 'pose'"
+            f"kinematic = {show(law_name)} stabilises a goal pose: use [reference] type = 'pose'"
             if posture
-            else f"kinematic = {law_name!r} tracks a moving reference (v_r > 0); for a goal "
+            else f"kinematic = {show(law_name)} tracks a moving reference (v_r > 0); for a goal "
             f"pose use one of {', '.join(map(repr, POSTURE_LAWS))}"
         )
         raise ScenarioError(f"{source}: [controller] {why}")
@@ -597,7 +597,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
     torque_names = (*TORQUE_LAWS, "none")
     if not isinstance(torque, str) or torque not in torque_names:
         raise ScenarioError(
-            f"{source}: [controller] torque = {torque!r}: must be one of "
+            f"{source}: [controller] torque = {show(torque)}: must be one of "
             f"{', '.join(map(repr, torque_names))}"
         )
     torque_entry = TORQUE_LAWS.get(torque)
@@ -611,7 +611,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
     for key in all_torque_keys:
         if cr.has(key) and key not in torque_keys:
             cr.fail(
-                f"[controller] {key} does not apply to torque = {torque!r}"
+                f"[controller] {key} does not apply to torque = {show(torque)}"
                 + (f" (its keys: {', '.join(torque_keys)})" if torque_keys else "")
             )
     law = cr.build_entry(
@@ -707,11 +707,11 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
     if ("sensor" in sim or sim.get("delay", 0.0) > 0) and sim["method"] != "rk4":
         what = "[sensor]" if "sensor" in sim else "delay"
         sr.fail(
-            f"[simulation] method = {sim['method']!r}: {what} needs method 'rk4' (the "
+            f"[simulation] method = {show(sim['method'])}: {what} needs method 'rk4' (the "
             "controller is sampled on the fixed dt grid)"
         )
     if sim["output_every"] < 1:
-        sr.fail(f"[simulation] output_every = {sim['output_every']!r}: must be >= 1")
+        sr.fail(f"[simulation] output_every = {show(sim['output_every'])}: must be >= 1")
     try:  # the simulator's own checks, run now so that nothing starts on a bad file
         positive_number("rtol", sim["rtol"])
         positive_number("atol", sim["atol"])
@@ -729,7 +729,7 @@ def _disturbance(source: str, table: Any) -> TorqueDisturbance | RandomDisturban
     for key in dr.data:
         if key != "kind" and key not in _DISTURBANCE_KIND_KEYS[kind]:
             dr.fail(
-                f"[disturbance] {key} does not apply to kind = {kind!r} "
+                f"[disturbance] {key} does not apply to kind = {show(kind)} "
                 f"(its keys: {', '.join(_DISTURBANCE_KIND_KEYS[kind])})"
             )
     if kind != "random":

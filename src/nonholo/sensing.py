@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from nonholo._validation import check_vector
+from nonholo._validation import check_vector, show
 from nonholo.models.disturbance import check_seed
 
 __all__ = ["CHUNK", "NoiseStream", "Sensor"]
@@ -44,7 +44,7 @@ def _stds(name: str, value: Any, size: int) -> np.ndarray:
     bad = np.flatnonzero(arr < 0)
     if bad.size:
         i = int(bad[0])
-        raise ValueError(f"{name}[{i}] = {float(arr[i])!r}: a standard deviation must be >= 0")
+        raise ValueError(f"{name}[{i}] = {show(float(arr[i]))}: a standard deviation must be >= 0")
     arr.setflags(write=False)
     return arr
 

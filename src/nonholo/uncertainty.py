@@ -48,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from nonholo._validation import show
 from nonholo.exceptions import ScenarioError
 
 __all__ = [
@@ -143,7 +144,7 @@ def _parse_path(source: str, path: str) -> tuple[str | int, ...]:
         m = _SEGMENT.fullmatch(seg.strip())
         if m is None:
             raise ScenarioError(
-                f"{source}: [uncertainty] {path!r}: not a path (write table.key or "
+                f"{source}: [uncertainty] {show(path)}: not a path (write table.key or "
                 "table.key[i], e.g. 'platform.mass', 'initial.q[2]')"
             )
         steps.append(m.group(1))
@@ -165,19 +166,19 @@ def _lookup(source: str, raw: dict[str, Any], path: str, steps: tuple[str | int,
         if isinstance(step, int):
             if not isinstance(node, list):
                 raise ScenarioError(
-                    f"{source}: [uncertainty] {path!r}: {where} is not a list, it cannot be indexed"
+                    f"{source}: [uncertainty] {show(path)}: {where} is not a list, it cannot be indexed"
                 )
             if step >= len(node):
                 raise ScenarioError(
-                    f"{source}: [uncertainty] {path!r}: index {step} is out of range "
+                    f"{source}: [uncertainty] {show(path)}: index {step} is out of range "
                     f"({where} has {len(node)} entries)"
                 )
             node = node[step]
         else:
             if not isinstance(node, dict) or step not in node:
                 raise ScenarioError(
-                    f"{source}: [uncertainty] {path!r}: the scenario file has no key "
-                    f"{_format_path(steps[: i + 1])!r} (write the nominal value in the file)"
+                    f"{source}: [uncertainty] {show(path)}: the scenario file has no key "
+                    f"{show(_format_path(steps[: i + 1]))} (write the nominal value in the file)"
                 )
             node = node[step]
     return node
@@ -199,7 +200,7 @@ def _number(source: str, path: str, spec: dict[str, Any], key: str) -> float:
     v = spec[key]
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
         raise ScenarioError(
-            f"{source}: [uncertainty] {path!r}: {key} = {v!r}: must be a finite number"
+            f"{source}: [uncertainty] {show(path)}: {key} = {show(v)}: must be a finite number"
         )
     return float(v)
 
@@ -246,23 +247,23 @@ def parse_uncertainty(
         steps = _parse_path(source, path)
         if steps in seen:
             raise ScenarioError(
-                f"{source}: [uncertainty] {path!r}: the same value as {seen[steps]!r}"
+                f"{source}: [uncertainty] {show(path)}: the same value as {show(seen[steps])}"
             )
         seen[steps] = path
         if steps[0] in RUN_TABLES:
             raise ScenarioError(
-                f"{source}: [uncertainty] {path!r}: [{steps[0]}] describes the run; only "
+                f"{source}: [uncertainty] {show(path)}: [{steps[0]}] describes the run; only "
                 "scenario values can be uncertain"
             )
         if not isinstance(spec, dict):
             raise ScenarioError(
-                f"{source}: [uncertainty] {path!r} = {spec!r}: must be an inline table such as "
+                f"{source}: [uncertainty] {show(path)} = {show(spec)}: must be an inline table such as "
                 '{ dist = "uniform", low = 8.0, high = 12.0 }'
             )
         dist = spec.get("dist")
         if dist not in DISTRIBUTIONS:
             raise ScenarioError(
-                f"{source}: [uncertainty] {path!r}: dist = {dist!r}: must be one of "
+                f"{source}: [uncertainty] {show(path)}: dist = {show(dist)}: must be one of "
                 f"{', '.join(map(repr, DISTRIBUTIONS))}"
             )
         names = DISTRIBUTIONS[dist]
@@ -270,58 +271,58 @@ def parse_uncertainty(
         extra = [k for k in spec if k not in allowed]
         if extra:
             raise ScenarioError(
-                f"{source}: [uncertainty] {path!r}: unknown key {extra[0]!r} for dist = "
-                f"{dist!r} (its keys: {', '.join(allowed)})"
+                f"{source}: [uncertainty] {show(path)}: unknown key {show(extra[0])} for dist = "
+                f"{show(dist)} (its keys: {', '.join(allowed)})"
             )
         missing = [k for k in names if k not in spec]
         if missing:
             raise ScenarioError(
-                f"{source}: [uncertainty] {path!r}: dist = {dist!r} needs {missing[0]} "
+                f"{source}: [uncertainty] {show(path)}: dist = {show(dist)} needs {missing[0]} "
                 f"(its parameters: {', '.join(names)})"
             )
         params = {k: _number(source, path, spec, k) for k in names}
         scale = spec.get("scale", "absolute")
         if scale not in SCALES:
             raise ScenarioError(
-                f"{source}: [uncertainty] {path!r}: scale = {scale!r}: must be one of "
+                f"{source}: [uncertainty] {show(path)}: scale = {show(scale)}: must be one of "
                 f"{', '.join(map(repr, SCALES))}"
             )
         if "std" in params and params["std"] <= 0:
             raise ScenarioError(
-                f"{source}: [uncertainty] {path!r}: std = {params['std']!r}: must be > 0"
+                f"{source}: [uncertainty] {show(path)}: std = {show(params['std'])}: must be > 0"
             )
         if "low" in params and params["low"] >= params["high"]:
             raise ScenarioError(
-                f"{source}: [uncertainty] {path!r}: low = {params['low']!r} >= high = "
-                f"{params['high']!r}: must be low < high"
+                f"{source}: [uncertainty] {show(path)}: low = {show(params['low'])} >= high = "
+                f"{show(params['high'])}: must be low < high"
             )
         if dist == "truncnorm":
             mass = _truncated_mass(params)
             if not mass >= MIN_TRUNCATED_MASS:
                 raise ScenarioError(
-                    f"{source}: [uncertainty] {path!r}: [low, high] = [{params['low']!r}, "
-                    f"{params['high']!r}] holds probability {mass:.3g} of normal(mean="
-                    f"{params['mean']!r}, std={params['std']!r}): must hold at least "
+                    f"{source}: [uncertainty] {show(path)}: [low, high] = [{show(params['low'])}, "
+                    f"{show(params['high'])}] holds probability {mass:.3g} of normal(mean="
+                    f"{show(params['mean'])}, std={show(params['std'])}): must hold at least "
                     f"{MIN_TRUNCATED_MASS:g}"
                 )
         nominal = _lookup(source, raw, path, steps)
         if dist == "seed":
             if isinstance(nominal, bool) or not isinstance(nominal, int):
                 raise ScenarioError(
-                    f"{source}: [uncertainty] {path!r}: dist = 'seed' needs a whole number in "
-                    f"the scenario file, found {nominal!r}"
+                    f"{source}: [uncertainty] {show(path)}: dist = 'seed' needs a whole number in "
+                    f"the scenario file, found {show(nominal)}"
                 )
         elif isinstance(nominal, bool) or not isinstance(nominal, int | float):
             hint = ", index it (e.g. [0])" if isinstance(nominal, list) else ""
             raise ScenarioError(
-                f"{source}: [uncertainty] {path!r}: the scenario file holds {nominal!r} there, "
+                f"{source}: [uncertainty] {show(path)}: the scenario file holds {show(nominal)} there, "
                 f"not a number{hint}"
             )
         if scale == "relative" and nominal == 0:
             # nominal * (1 + x) would be 0 for every draw: a study that varies nothing
             raise ScenarioError(
-                f"{source}: [uncertainty] {path!r}: scale = 'relative' of the file's value "
-                f"{nominal!r} is {nominal!r} for every draw: use scale = 'absolute'"
+                f"{source}: [uncertainty] {show(path)}: scale = 'relative' of the file's value "
+                f"{show(nominal)} is {show(nominal)} for every draw: use scale = 'absolute'"
             )
         out.append(Uncertain(_format_path(steps), steps, dist, params, scale, nominal))
     return tuple(out)

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from nonholo._validation import show
 from nonholo.models.platform import Platform
 from nonholo.results import SimResult, _jsonable, atomic_write_bytes, atomic_write_text
 from nonholo.scenario import Scenario
@@ -34,7 +35,7 @@ _STATES = ("x", "y", "theta", "v", "w")
 
 def _engine_plant(scenario: Scenario, engine: str, options: dict[str, Any]) -> Any:
     if engine not in ENGINES:
-        raise ValueError(f"engine = {engine!r}: must be one of {', '.join(ENGINES)}")
+        raise ValueError(f"engine = {show(engine)}: must be one of {', '.join(ENGINES)}")
     plant = scenario.plant
     if not isinstance(plant, Platform):
         raise ValueError(

@@ -112,7 +112,7 @@ def test_per_robot_disturbance_seeds_reproduce_single_closed_loop_runs() -> None
         ({"n_components": 2.5}, r"n_components = 2.5: must be a whole number >= 1"),
         ({"seed": -1}, r"seed = -1: a seed must be >= 0"),
         ({"seed": 1.5}, r"seed = 1.5: must be a whole number >= 0"),
-        ({"seed": True}, r"seed = True: must be a whole number"),
+        ({"seed": True}, r"seed = true: must be a whole number"),
         ({"seed": np.array([[1, 2]])}, r"seed = .*: must be a whole number >= 0 or a 1-D"),
         ({"seed": np.array([1, -2])}, r"seed = -2: a seed must be >= 0"),
         ({"seed": np.array([], dtype=int)}, r"seed = \[\]: give at least one seed"),

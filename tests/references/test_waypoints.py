@@ -156,7 +156,7 @@ def test_inputs_are_normalised_and_compare_equal() -> None:
         ({"points": PATH, "speed": np.nan}, r"speed = nan: must be finite"),
         ({"points": PATH, "speed": np.inf}, r"speed = inf: must be finite"),
         ({"points": PATH, "speed": [1.0, 2.0]}, r"speed = \[1.0, 2.0\]: must be a scalar"),
-        ({"points": PATH, "speed": True}, r"speed = True"),
+        ({"points": PATH, "speed": True}, r"speed = true"),
     ],
 )
 def test_bad_inputs_are_refused(kwargs: dict, match: str) -> None:

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from nonholo._validation import show
 from nonholo.exceptions import SimulationError
 from nonholo.references.base import Reference, RefSample
 
@@ -80,11 +81,11 @@ def region_of_attraction(
     d = d / norms
     hi = np.broadcast_to(np.asarray(r_max, dtype=float), d.shape[:1]).copy()
     if not (np.isfinite(tol) and tol > 0):
-        raise ValueError(f"tol = {tol!r}: must be finite and > 0")
+        raise ValueError(f"tol = {show(tol)}: must be finite and > 0")
     if not (np.isfinite(r_min) and r_min >= 0):
-        raise ValueError(f"r_min = {r_min!r}: must be finite and >= 0")
+        raise ValueError(f"r_min = {show(r_min)}: must be finite and >= 0")
     if not np.all(np.isfinite(hi)) or np.any(hi <= r_min):
-        raise ValueError(f"r_max = {r_max!r}: must be finite and > r_min = {r_min!r}")
+        raise ValueError(f"r_max = {show(r_max)}: must be finite and > r_min = {show(r_min)}")
     lo = np.full(d.shape[0], float(r_min))
     at_max = _ask(converges, hi[:, None] * d)
     lo[at_max] = hi[at_max]

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from nonholo._validation import show
 from nonholo.references.paths import CirclePath, Path
 
 __all__ = ["path_errors", "path_metrics"]
@@ -48,7 +49,7 @@ def path_errors(result: Any, path: Path) -> dict[str, np.ndarray]:
         If ``path`` is not a :class:`~nonholo.references.paths.Path`.
     """
     if not isinstance(path, Path):
-        raise ValueError(f"path = {path!r}: must be a nonholo.references.paths.Path")
+        raise ValueError(f"path = {show(path)}: must be a nonholo.references.paths.Path")
     q = np.asarray(result.q, dtype=float)
     d = np.asarray(result.com_offset, dtype=float)
     if d.ndim == 1:  # per-robot offsets against (N, T, 3)

@@ -157,7 +157,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from nonholo._validation import as_param, check_param, check_vector
+from nonholo._validation import as_param, check_param, check_vector, show
 from nonholo.controllers.base import (
     KinematicController,
     TorqueController,
@@ -230,10 +230,10 @@ def _bounds(name: str, value: Any, default: tuple[float, float], lower: float) -
         raise ValueError(f"{name} has shape {b.shape}: must be (min, max)")
     lo, hi = float(b[0]), float(b[1])
     if not lo < hi:
-        raise ValueError(f"{name} = ({lo!r}, {hi!r}): min must be < max")
+        raise ValueError(f"{name} = ({show(lo)}, {show(hi)}): min must be < max")
     if lo < lower:
-        rule = "> 0" if lower > 0 else f">= {lower!r}"
-        raise ValueError(f"{name} = ({lo!r}, {hi!r}): min must be {rule}")
+        rule = "> 0" if lower > 0 else f">= {show(lower)}"
+        raise ValueError(f"{name} = ({show(lo)}, {show(hi)}): min must be {rule}")
     b.setflags(write=False)
     return b
 
@@ -353,8 +353,8 @@ class AdaptiveBackstepping(TorqueController):
                 i = int(bad[0])
                 where = f"[{i}]" if np.ndim(getattr(p, name)) else ""
                 raise ValueError(
-                    f"model {name}{where} = {float(value[i])!r}: the initial estimate must lie in "
-                    f"{field} = ({float(b[0])!r}, {float(b[1])!r})"
+                    f"model {name}{where} = {show(float(value[i]))}: the initial estimate must lie in "
+                    f"{field} = ({show(float(b[0]))}, {show(float(b[1]))})"
                 )
 
     # ------------------------------------------------------------------ the box

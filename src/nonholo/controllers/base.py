@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nonholo._validation import controller_expected, show
 from nonholo.models.platform import Platform
 from nonholo.references.base import RefSample
 from nonholo.tracking import tracking_error
@@ -162,10 +163,12 @@ def check_parts(kinematic: object, model: object) -> None:
     ...
     ValueError: model = 'plant': must be a nonholo.Platform
     """
+    if isinstance(kinematic, str):  # a law's name, as a scenario file spells it
+        raise ValueError(controller_expected(kinematic, "velocity", name="kinematic"))
     if not isinstance(kinematic, KinematicController):
         raise ValueError(
-            f"kinematic = {kinematic!r}: must be a KinematicController "
+            f"kinematic = {show(kinematic)}: must be a KinematicController "
             "(e.g. nonholo.controllers.VelocityGain)"
         )
     if not isinstance(model, Platform):
-        raise ValueError(f"model = {model!r}: must be a nonholo.Platform")
+        raise ValueError(f"model = {show(model)}: must be a nonholo.Platform")

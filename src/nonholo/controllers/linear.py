@@ -74,7 +74,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from nonholo._validation import positive_number
+from nonholo._validation import positive_number, show
 from nonholo.controllers.base import KinematicController, TorqueController, TorqueOutput
 from nonholo.models.platform import Platform
 from nonholo.references.base import Reference, RefSample
@@ -120,9 +120,9 @@ def _positive_tuple(name: str, value: Any, size: int) -> tuple[float, ...]:
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r}: must be {size} positive numbers") from None
+        raise ValueError(f"{name} = {show(value)}: must be {size} positive numbers") from None
     if arr.shape != (size,) or not np.all(np.isfinite(arr)) or not np.all(arr > 0):
-        raise ValueError(f"{name} = {value!r}: must be {size} finite numbers > 0")
+        raise ValueError(f"{name} = {show(value)}: must be {size} finite numbers > 0")
     return tuple(float(a) for a in arr)
 
 
@@ -212,11 +212,11 @@ class GainSchedule:
                 arr = np.atleast_1d(np.array(getattr(self, name), dtype=float))
             except (TypeError, ValueError):
                 raise ValueError(
-                    f"schedule {name} = {getattr(self, name)!r}: must be numbers"
+                    f"schedule {name} = {show(getattr(self, name))}: must be numbers"
                 ) from None
             if arr.ndim != 1 or arr.size == 0 or not np.all(np.isfinite(arr)):
                 raise ValueError(
-                    f"schedule {name} = {getattr(self, name)!r}: must be a non-empty list of "
+                    f"schedule {name} = {show(getattr(self, name))}: must be a non-empty list of "
                     "finite numbers"
                 )
             if np.any(np.diff(arr) <= 0):
@@ -250,9 +250,9 @@ class GainSchedule:
         for name, rng, n in (("v_range", v_range, n_v), ("w_range", w_range, n_w)):
             lo, hi = (float(a) for a in rng)
             if not (math.isfinite(lo) and math.isfinite(hi)) or hi < lo:
-                raise ValueError(f"{name} = {rng!r}: must be (min, max) with min <= max")
+                raise ValueError(f"{name} = {show(rng)}: must be (min, max) with min <= max")
             if isinstance(n, bool) or not isinstance(n, numbers.Real) or n != int(n) or n < 2:
-                raise ValueError(f"{name}: grid size {n!r} must be a whole number >= 2")
+                raise ValueError(f"{name}: grid size {show(n)} must be a whole number >= 2")
             axes.append((lo,) if hi == lo else tuple(np.linspace(lo, hi, int(n)).tolist()))
         return cls(*axes)
 
@@ -391,7 +391,7 @@ class LQRTracking(KinematicController):
         object.__setattr__(self, "q_weights", _positive_tuple("q_weights", self.q_weights, 3))
         object.__setattr__(self, "r_weights", _positive_tuple("r_weights", self.r_weights, 2))
         if not isinstance(self.schedule, GainSchedule):
-            raise ValueError(f"schedule = {self.schedule!r}: must be a GainSchedule")
+            raise ValueError(f"schedule = {show(self.schedule)}: must be a GainSchedule")
         n_v, n_w = self.schedule.shape
         K, P, E = (
             np.empty((n_v, n_w, 2, 3)),
@@ -522,7 +522,7 @@ def hinf_plant(
     """
     ct = _control()
     if not isinstance(model, Platform):
-        raise ValueError(f"model = {model!r}: must be a nonholo.Platform")
+        raise ValueError(f"model = {show(model)}: must be a nonholo.Platform")
     if model.params.batch_size is not None:
         raise ValueError(
             "model: an H-infinity design needs scalar platform parameters, not a batch of "
@@ -709,9 +709,9 @@ class HInfTracking(TorqueController):
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, Platform):
-            raise ValueError(f"model = {self.model!r}: must be a nonholo.Platform")
+            raise ValueError(f"model = {show(self.model)}: must be a nonholo.Platform")
         if not isinstance(self.schedule, GainSchedule):
-            raise ValueError(f"schedule = {self.schedule!r}: must be a GainSchedule")
+            raise ValueError(f"schedule = {show(self.schedule)}: must be a GainSchedule")
         object.__setattr__(
             self, "error_weights", _positive_tuple("error_weights", self.error_weights, 3)
         )

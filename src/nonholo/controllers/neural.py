@@ -114,7 +114,7 @@ from typing import Any
 
 import numpy as np
 
-from nonholo._validation import as_param, check_param, check_vector, set_positive_params
+from nonholo._validation import as_param, check_param, check_vector, set_positive_params, show
 from nonholo.controllers.base import (
     KinematicController,
     TorqueController,
@@ -208,7 +208,7 @@ class NeuralCompensator(TorqueController):
         n = self.n_grid
         whole = isinstance(n, int | np.integer) or (isinstance(n, float) and n.is_integer())
         if isinstance(n, bool) or not whole or n < 2:  # a float from a scenario file is fine
-            raise ValueError(f"n_grid = {n!r}: must be a whole number >= 2")
+            raise ValueError(f"n_grid = {show(n)}: must be a whole number >= 2")
         n = int(n)
         object.__setattr__(self, "n_grid", n)
         # grid points of one axis, divided by the width (spacing h = 2 / (n - 1)): the hot

@@ -66,7 +66,7 @@ from typing import Any
 
 import numpy as np
 
-from nonholo._validation import as_param, check_param, set_positive_params
+from nonholo._validation import as_param, check_param, set_positive_params, show
 from nonholo.controllers.base import KinematicController
 from nonholo.references.base import Reference, RefSample
 from nonholo.references.paths import Path, PathReference, PathSample
@@ -131,20 +131,20 @@ class PathFollowing(KinematicController):
     def __post_init__(self) -> None:
         if not isinstance(self.path, Path):
             raise ValueError(
-                f"path = {self.path!r}: must be a nonholo.references.paths.Path "
+                f"path = {show(self.path)}: must be a nonholo.references.paths.Path "
                 "(LinePath, CirclePath or SplinePath)"
             )
         if callable(self.speed):
             if not callable(self.speed_rate):
                 raise ValueError(
-                    f"speed_rate = {self.speed_rate!r}: must be a callable t -> dv/dt when "
+                    f"speed_rate = {show(self.speed_rate)}: must be a callable t -> dv/dt when "
                     "speed is a profile (command_rate is exact, not a finite difference)"
                 )
         else:
             if self.speed_rate is not None:
                 raise ValueError(
-                    f"speed_rate = {self.speed_rate!r}: applies only to a speed profile; "
-                    f"speed is the constant {self.speed!r}"
+                    f"speed_rate = {show(self.speed_rate)}: applies only to a speed profile; "
+                    f"speed is the constant {show(self.speed)}"
                 )
             speed = as_param("speed", self.speed)
             check_param("speed", speed, lambda a: a > 0, "must be > 0 (or a profile t -> v)")

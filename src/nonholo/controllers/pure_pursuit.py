@@ -64,7 +64,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nonholo._validation import set_positive_params
+from nonholo._validation import set_positive_params, show
 from nonholo.controllers.base import KinematicController
 from nonholo.references.base import Reference, RefSample
 
@@ -101,7 +101,7 @@ class PurePursuit(KinematicController):
     def __post_init__(self) -> None:
         if not isinstance(self.reference, Reference):
             raise ValueError(
-                f"reference = {self.reference!r}: must be a nonholo.references.Reference"
+                f"reference = {show(self.reference)}: must be a nonholo.references.Reference"
             )
         set_positive_params(self, ("lookahead", "k_along"))
 

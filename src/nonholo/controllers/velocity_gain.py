@@ -41,7 +41,7 @@ from typing import Literal
 
 import numpy as np
 
-from nonholo._validation import set_positive_params
+from nonholo._validation import set_positive_params, show
 from nonholo.controllers.base import KinematicController
 from nonholo.references.base import RefSample
 from nonholo.tracking import (
@@ -92,7 +92,7 @@ class VelocityGain(KinematicController):
         set_positive_params(self, ("k1", "k2", "ky"))
         if self.error_point not in ERROR_POINTS:
             raise ValueError(
-                f"error_point = {self.error_point!r}: must be one of {', '.join(ERROR_POINTS)}"
+                f"error_point = {show(self.error_point)}: must be one of {', '.join(ERROR_POINTS)}"
             )
 
     def point_offset(self, com_offset: float | np.ndarray) -> float | np.ndarray:

@@ -81,7 +81,7 @@ from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
-from nonholo._validation import check_vector
+from nonholo._validation import check_vector, show
 from nonholo.controllers.base import TorqueController
 from nonholo.exceptions import SimulationError
 from nonholo.models.params import PlatformParams
@@ -159,10 +159,10 @@ def soft_contact_creep(V: Any, timestep: float) -> np.ndarray:
 
 def _number(name: str, value: Any, rule: str, ok: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ValueError(f"{name} = {value!r}: must be a real number")
+        raise ValueError(f"{name} = {show(value)}: must be a real number")
     v = float(value)
     if not math.isfinite(v) or not ok(v):
-        raise ValueError(f"{name} = {v!r}: {rule}")
+        raise ValueError(f"{name} = {show(v)}: {rule}")
     return v
 
 
@@ -202,7 +202,7 @@ def _layout(
     i_c = i_com - m_c * (x_c - c) ** 2 - 2.0 * (i_wd + m_w * (c * c + R * R))
     if not i_c > 0:
         raise ValueError(
-            f"wheel_mass_fraction = {wheel_mass_fraction!r}: wheels that heavy leave the chassis "
+            f"wheel_mass_fraction = {show(wheel_mass_fraction)}: wheels that heavy leave the chassis "
             f"no yaw inertia (needs {i_com:.6g} kg m^2 about the COM); use a smaller fraction"
         )
     rc = min(0.2 * rho, 0.5 * R)
@@ -292,7 +292,7 @@ def platform_mjcf(
         lambda v: 0 < v <= 0.01,
     )
     if not isinstance(attachments, str):
-        raise ValueError(f"attachments = {attachments!r}: must be MJCF text (a str)")
+        raise ValueError(f"attachments = {show(attachments)}: must be MJCF text (a str)")
     L = _layout(params, model, com_height, wheel_mass_fraction, spin_inertia_fraction)
     rho, R, rc = L.rho, L.R, L.caster_radius
     damping = float(params.friction)
@@ -377,7 +377,7 @@ def platform_mjcf(
 def _check_params(params: Any, model: str) -> None:
     """nonholo's own checks, before the engine sees anything."""
     if not isinstance(params, PlatformParams):
-        raise ValueError(f"params = {params!r}: must be a PlatformParams instance")
+        raise ValueError(f"params = {show(params)}: must be a PlatformParams instance")
     if params.batch_size is not None:
         raise ValueError(
             f"params: per-robot arrays of length {params.batch_size}; the MuJoCo plant "
@@ -396,7 +396,7 @@ def _check_no_coulomb(params: Any) -> None:
     coulomb = getattr(params, "coulomb", 0.0)
     if isinstance(params, PlatformParams) and np.any(np.asarray(coulomb) != 0):
         raise ValueError(
-            f"coulomb = {np.asarray(coulomb).tolist()!r}: the MuJoCo plant has no Coulomb wheel "
+            f"coulomb = {show(np.asarray(coulomb).tolist())}: the MuJoCo plant has no Coulomb wheel "
             "friction model (viscous friction only); set platform coulomb = 0 to run in the engine"
         )
 
@@ -515,7 +515,7 @@ class MujocoPlatform:
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
-            raise ValueError(f"model = {self.model!r}: must be one of {', '.join(MODELS)}")
+            raise ValueError(f"model = {show(self.model)}: must be one of {', '.join(MODELS)}")
         _check_no_coulomb(self.params)
         terms = self.torque_terms
         if terms is not None and (
@@ -525,7 +525,7 @@ class MujocoPlatform:
             or terms.params != self.params
         ):
             raise ValueError(
-                f"torque_terms = {terms!r}: must be a Platform with this plant's params and model"
+                f"torque_terms = {show(terms)}: must be a Platform with this plant's params and model"
             )
         xml = platform_mjcf(
             self.params,
@@ -548,7 +548,7 @@ class MujocoPlatform:
         ``options`` are the other fields (``timestep``, ``friction``, ...).
         """
         if not isinstance(plant, Platform):
-            raise ValueError(f"plant = {plant!r}: must be a Platform")
+            raise ValueError(f"plant = {show(plant)}: must be a Platform")
         terms = None if type(plant) is Platform else plant
         return cls(plant.params, plant.model, torque_terms=terms, **options)
 
@@ -771,7 +771,7 @@ class MujocoPlatform:
                 "torques; wrap a velocity law in Backstepping(law, model=Platform(...), k4=...)"
             )
         if not isinstance(reference, Reference):
-            raise ValueError(f"reference = {reference!r}: must be a nonholo.references.Reference")
+            raise ValueError(f"reference = {show(reference)}: must be a nonholo.references.Reference")
         run = self._check_run(
             controller, reference, method, fast, t_final, dt, control_period, output_every, z0
         )
@@ -857,8 +857,8 @@ class MujocoPlatform:
 
         if method != "rk4":
             raise ValueError(
-                f"method = {method!r}: the MuJoCo plant steps with its own integrator "
-                f"({SOLVER['integrator']}, timestep {self.timestep!r} s); use 'rk4' (the default)"
+                f"method = {show(method)}: the MuJoCo plant steps with its own integrator "
+                f"({SOLVER['integrator']}, timestep {show(self.timestep)} s); use 'rk4' (the default)"
             )
         if fast:
             raise ValueError("fast = True: the MuJoCo plant has no numba kernel; omit fast")
@@ -871,14 +871,14 @@ class MujocoPlatform:
         sub = round(dt / self.timestep)
         if sub < 1 or abs(sub * self.timestep - dt) > 1e-9 * dt:
             raise ValueError(
-                f"dt = {dt!r}: must be a whole multiple of the engine timestep {self.timestep!r}"
+                f"dt = {show(dt)}: must be a whole multiple of the engine timestep {show(self.timestep)}"
             )
         if (
             isinstance(output_every, bool)
             or not isinstance(output_every, int | np.integer)
             or output_every < 1
         ):
-            raise ValueError(f"output_every = {output_every!r}: must be a whole number >= 1")
+            raise ValueError(f"output_every = {show(output_every)}: must be a whole number >= 1")
         nz = int(controller.n_states)
         if z0 is None:
             z = np.asarray(controller.initial_state(None), dtype=float).reshape(nz).copy()
@@ -973,7 +973,7 @@ class MujocoPlatform:
                 if data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
                     raise SimulationError(
                         f"MuJoCo reported an unstable step (bad qacc) before t = {t + dt:.6g} s; "
-                        f"try a smaller timestep than {self.timestep!r} s",
+                        f"try a smaller timestep than {show(self.timestep)} s",
                         time=t + dt,
                         robot=0,
                         quantity=velocity,

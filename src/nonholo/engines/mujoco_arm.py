@@ -68,7 +68,7 @@ from typing import Any
 
 import numpy as np
 
-from nonholo._validation import check_vector
+from nonholo._validation import check_vector, show
 from nonholo.controllers.base import TorqueController
 from nonholo.engines.mujoco import (
     CONTACT_TIMECONST_STEPS,
@@ -130,7 +130,7 @@ def _arm_bodies(mm: MobileManipulator) -> str:
         if ev[0] + ev[1] < ev[2] * (1.0 - 1e-12):
             # a rigid body's principal moments obey A + B >= C; MuJoCo refuses any other
             raise ValueError(
-                f"arm.inertias[{i}] = {I.tolist()!r}: principal moments {ev.tolist()!r} break "
+                f"arm.inertias[{i}] = {show(I.tolist())}: principal moments {show(ev.tolist())} break "
                 "A + B >= C, so no rigid body has this inertia; MuJoCo cannot simulate it"
             )
         full = (I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2])
@@ -204,7 +204,7 @@ def manipulator_mjcf(
     True
     """
     if not isinstance(mm, MobileManipulator):
-        raise ValueError(f"mm = {mm!r}: must be a nonholo.MobileManipulator")
+        raise ValueError(f"mm = {show(mm)}: must be a nonholo.MobileManipulator")
     xml = platform_mjcf(
         mm.platform.params,
         model="physical",
@@ -230,7 +230,7 @@ def manipulator_mjcf(
         stiff = f'solref="{_f(CONTACT_TIMECONST_STEPS * timestep)} 1"'
         xml = xml.replace(plain, plain[:-2] + f" {stiff}/>")
     head, sep, tail = xml.rpartition("  </actuator>")
-    gravity = f'gravity="0 0 {-mm.gravity!r}"'
+    gravity = f'gravity="0 0 {show(-mm.gravity)}"'
     if not sep or head.count('gravity="0 0 ') != 1:
         raise RuntimeError("platform_mjcf's document lacks its actuator block or gravity")
     head = head.replace('model="nonholo_platform"', 'model="nonholo_manipulator"', 1)
@@ -275,7 +275,7 @@ def arm_definition(mm: MobileManipulator) -> str:
             "tool": np.asarray(arm.tool).tolist(),
         }
     else:
-        raise ValueError(f"arm = {arm!r}: only PlanarArm and SpatialArm can be saved")
+        raise ValueError(f"arm = {show(arm)}: only PlanarArm and SpatialArm can be saved")
     spec["joint_limits"] = limits
     spec["mount"] = np.asarray(mm.mount).tolist()
     spec["gravity"] = float(mm.gravity)
@@ -313,7 +313,7 @@ def manipulator_from_definition(platform: dict[str, Any], arm: str) -> MobileMan
                 joints=[Joint(**j) for j in spec["joints"]], tool=spec["tool"], joint_limits=limits
             )
         else:
-            raise ValueError(f"type = {spec['type']!r}: must be 'planar' or 'spatial'")
+            raise ValueError(f"type = {show(spec['type'])}: must be 'planar' or 'spatial'")
         params = {k: v for k, v in platform.items() if k != "model"}
         return MobileManipulator(
             Platform(PlatformParams(**params)), built, spec["mount"], spec["gravity"]
@@ -377,7 +377,7 @@ class MujocoManipulator(MujocoPlatform):
         spin_inertia_fraction: float = 1e-3,
     ) -> None:
         if not isinstance(manipulator, MobileManipulator):
-            raise ValueError(f"manipulator = {manipulator!r}: must be a nonholo.MobileManipulator")
+            raise ValueError(f"manipulator = {show(manipulator)}: must be a nonholo.MobileManipulator")
         _check_no_coulomb(manipulator.platform.params)
         xml = manipulator_mjcf(
             manipulator,
@@ -409,7 +409,7 @@ class MujocoManipulator(MujocoPlatform):
         ``options`` are the engine settings (``timestep``, ``friction``, ...).
         """
         if not isinstance(plant, MobileManipulator):
-            raise ValueError(f"plant = {plant!r}: must be a nonholo.MobileManipulator")
+            raise ValueError(f"plant = {show(plant)}: must be a nonholo.MobileManipulator")
         return cls(plant, **options)
 
     @property
@@ -551,7 +551,7 @@ class MujocoManipulator(MujocoPlatform):
                 "and joint torques; use WholeBodyIOL or DecentralizedTracking"
             )
         if not isinstance(reference, WholeBodyReference):
-            raise ValueError(f"reference = {reference!r}: must be a WholeBodyReference")
+            raise ValueError(f"reference = {show(reference)}: must be a WholeBodyReference")
         run = self._check_run(
             controller, reference, method, fast, t_final, dt, control_period, output_every, z0
         )

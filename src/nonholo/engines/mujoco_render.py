@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from nonholo._validation import show
 from nonholo.models.params import PlatformParams
 
 __all__ = ["BACKENDS", "RenderUnavailableError", "gl_backend", "render_result"]
@@ -66,7 +67,7 @@ def gl_backend() -> str:
     if chosen:
         if chosen not in names:
             raise RenderUnavailableError(
-                f"MUJOCO_GL = {chosen!r}: offscreen rendering needs 'egl' or 'osmesa'"
+                f"MUJOCO_GL = {show(chosen)}: offscreen rendering needs 'egl' or 'osmesa'"
             )
         return chosen
     tried = []
@@ -181,7 +182,7 @@ def render_result(
         or not isinstance(fps, int | float | np.integer | np.floating)
         or not 0 < fps <= 240
     ):
-        raise ValueError(f"fps = {fps!r}: must be a number in (0, 240]")
+        raise ValueError(f"fps = {show(fps)}: must be a number in (0, 240]")
     fps = float(fps)
     for name, value, hi in (("width", width, 1920), ("height", height, 1080)):
         if (
@@ -189,7 +190,7 @@ def render_result(
             or not isinstance(value, int | np.integer)
             or not 0 < value <= hi
         ):
-            raise ValueError(f"{name} = {value!r}: must be a whole number in 1..{hi}")
+            raise ValueError(f"{name} = {show(value)}: must be a whole number in 1..{hi}")
     if width % 2 or height % 2:
         raise ValueError(f"width x height = {width} x {height}: both must be even (video codecs)")
     from nonholo.viz.animate import check_video_target, open_video_sink

@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from nonholo._validation import show
 from nonholo.controllers.base import KinematicController, TorqueController
 from nonholo.models.kinematic import KinematicPlatform
 from nonholo.models.platform import Platform
@@ -109,7 +110,7 @@ def platform_system(platform: Platform, *, name: str = "platform") -> Any:
     """
     ct = _control()
     if not isinstance(platform, Platform):
-        raise ValueError(f"platform = {platform!r}: must be a nonholo.Platform")
+        raise ValueError(f"platform = {show(platform)}: must be a nonholo.Platform")
     _single("platform", platform)
 
     def update(t: float, x: np.ndarray, u: np.ndarray, params: dict[str, Any]) -> np.ndarray:
@@ -142,7 +143,7 @@ def kinematic_system(platform: KinematicPlatform, *, name: str = "kinematic") ->
     """
     ct = _control()
     if not isinstance(platform, KinematicPlatform | Platform):
-        raise ValueError(f"platform = {platform!r}: must be a nonholo.KinematicPlatform")
+        raise ValueError(f"platform = {show(platform)}: must be a nonholo.KinematicPlatform")
     _single("platform", platform)
 
     def update(t: float, x: np.ndarray, u: np.ndarray, params: dict[str, Any]) -> np.ndarray:
@@ -185,7 +186,7 @@ def controller_system(
     """
     ct = _control()
     if not isinstance(reference, Reference):
-        raise ValueError(f"reference = {reference!r}: must be a nonholo Reference")
+        raise ValueError(f"reference = {show(reference)}: must be a nonholo Reference")
     _single("controller", controller)
     if isinstance(controller, KinematicController):
         d = float(com_offset)
@@ -196,7 +197,7 @@ def controller_system(
         return ct.nlsys(None, law_out, inputs=POSE, outputs=VELOCITY, name=name)  # static
     if not isinstance(controller, TorqueController):
         raise ValueError(
-            f"controller = {controller!r}: must be a nonholo KinematicController or TorqueController"
+            f"controller = {show(controller)}: must be a nonholo KinematicController or TorqueController"
         )
     d = float(getattr(getattr(controller, "model", None), "com_offset", com_offset))
     n = int(controller.n_states)
@@ -243,7 +244,7 @@ def error_system(v_r: float, w_r: float, *, name: str = "error") -> Any:
     ct = _control()
     V_r = np.array([float(v_r), float(w_r)])
     if not np.all(np.isfinite(V_r)):
-        raise ValueError(f"(v_r, w_r) = ({v_r!r}, {w_r!r}): must be finite")
+        raise ValueError(f"(v_r, w_r) = ({show(v_r)}, {show(w_r)}): must be finite")
 
     def update(t: float, x: np.ndarray, u: np.ndarray, params: dict[str, Any]) -> np.ndarray:
         return error_rate(x, u, V_r)  # Eq. (13)

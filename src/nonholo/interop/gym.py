@@ -53,6 +53,8 @@ from typing import Any
 
 import numpy as np
 
+from nonholo._validation import show
+
 try:
     import gymnasium
     from gymnasium import spaces
@@ -83,9 +85,9 @@ def _weights(name: str, value: Any, n: int) -> np.ndarray:
     if a.ndim == 0 or a.shape == (n,):
         a = np.diag(np.broadcast_to(a, (n,)))
     if a.shape != (n, n) or not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} = {value!r}: must be a number, {n} numbers or an {n}x{n} matrix")
+        raise ValueError(f"{name} = {show(value)}: must be a number, {n} numbers or an {n}x{n} matrix")
     if not np.allclose(a, a.T) or np.min(np.linalg.eigvalsh((a + a.T) / 2)) < 0:
-        raise ValueError(f"{name} = {value!r}: must be symmetric positive semidefinite")
+        raise ValueError(f"{name} = {show(value)}: must be symmetric positive semidefinite")
     return a
 
 
@@ -94,7 +96,7 @@ def _pair(name: str, value: Any) -> np.ndarray:
     if a.ndim == 0:
         a = np.array([a, a])
     if a.shape != (2,) or not np.all(np.isfinite(a)) or np.any(a <= 0):
-        raise ValueError(f"{name} = {value!r}: must be one or two finite numbers > 0")
+        raise ValueError(f"{name} = {show(value)}: must be one or two finite numbers > 0")
     return a
 
 
@@ -168,13 +170,13 @@ class TrackingEnv(gymnasium.Env):
     ) -> None:
         if action_type not in ACTION_TYPES:
             raise ValueError(
-                f"action_type = {action_type!r}: must be one of {', '.join(ACTION_TYPES)}"
+                f"action_type = {show(action_type)}: must be one of {', '.join(ACTION_TYPES)}"
             )
         self.action_type = action_type
         if platform is None:
             platform = Platform(PlatformParams(mass=10.0, inertia=5.0, wheel_radius=2.0))
         if not isinstance(platform, Platform):
-            raise ValueError(f"platform = {platform!r}: must be a nonholo.Platform")
+            raise ValueError(f"platform = {show(platform)}: must be a nonholo.Platform")
         if _batch_size(platform):
             raise ValueError(
                 "platform has per-robot parameter arrays: the environment is one robot"
@@ -183,16 +185,16 @@ class TrackingEnv(gymnasium.Env):
         self.kinematic = KinematicPlatform(com_offset=platform.com_offset)
         self.reference = Circle(v=2.5, omega=1.0) if reference is None else reference
         if not isinstance(self.reference, Reference):
-            raise ValueError(f"reference = {reference!r}: must be a nonholo Reference")
+            raise ValueError(f"reference = {show(reference)}: must be a nonholo Reference")
         self.dt = positive_number("dt", dt)
         if isinstance(substeps, bool) or not isinstance(substeps, int | np.integer) or substeps < 1:
-            raise ValueError(f"substeps = {substeps!r}: must be an integer >= 1")
+            raise ValueError(f"substeps = {show(substeps)}: must be an integer >= 1")
         self.substeps = int(substeps)
         t_final = positive_number("t_final", t_final)
         self.max_steps = max(round(t_final / self.dt), 1)
         if self.max_steps * self.dt > self.reference.duration + 1e-9:
             raise ValueError(
-                f"t_final = {t_final!r}: beyond the reference's duration {self.reference.duration!r} s"
+                f"t_final = {show(t_final)}: beyond the reference's duration {show(self.reference.duration)} s"
             )
         self.Q = _weights("Q", Q, 3)
         self.R = _weights("R", (1e-5 if action_type == "torque" else 0.1) if R is None else R, 2)
@@ -205,17 +207,17 @@ class TrackingEnv(gymnasium.Env):
         for name in ("init_position", "init_heading"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} = {v!r}: must be finite and >= 0")
+                raise ValueError(f"{name} = {show(v)}: must be finite and >= 0")
         if action_type == "velocity" and np.any(self.velocity_command_limit > self.velocity_limit):
             raise ValueError(
-                f"velocity_command_limit = {velocity_command_limit!r}: must not exceed "
-                f"velocity_limit = {velocity_limit!r} (commands are observed)"
+                f"velocity_command_limit = {show(velocity_command_limit)}: must not exceed "
+                f"velocity_limit = {show(velocity_limit)} (commands are observed)"
             )
         # the reference's velocity is observed: it must fit the bounds over the episode
         V_r = self.reference.sample(np.arange(self.max_steps + 1) * self.dt).V_r
         if np.any(np.abs(V_r) > self.velocity_limit):
             raise ValueError(
-                f"velocity_limit = {velocity_limit!r}: the reference reaches |V_r| = "
+                f"velocity_limit = {show(velocity_limit)}: the reference reaches |V_r| = "
                 f"{np.max(np.abs(V_r), axis=0).tolist()} within t_final"
             )
         v_lim, w_lim = self.velocity_limit
@@ -250,7 +252,7 @@ class TrackingEnv(gymnasium.Env):
         """The torques (N m) or velocity command (m/s, rad/s) an action stands for."""
         a = np.asarray(action, dtype=float)
         if a.shape != (2,) or not np.all(np.isfinite(a)):
-            raise ValueError(f"action = {action!r}: must be 2 finite numbers")
+            raise ValueError(f"action = {show(action)}: must be 2 finite numbers")
         a = np.clip(a, -1.0, 1.0)
         limit = self.torque_limit if self.action_type == "torque" else self.velocity_command_limit
         return limit * a
@@ -291,7 +293,7 @@ class TrackingEnv(gymnasium.Env):
             if name in options:
                 v = np.asarray(options[name], dtype=float)
                 if v.shape != (size,) or not np.all(np.isfinite(v)):
-                    raise ValueError(f"{name} = {options[name]!r}: must be {size} finite numbers")
+                    raise ValueError(f"{name} = {show(options[name])}: must be {size} finite numbers")
                 q0, V0 = (v, V0) if name == "q0" else (q0, v)
         self._t, self._k, self._q, self._V = 0.0, 0, q0, V0
         obs, info, _ = self._observe()

@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from nonholo._validation import show
+
 __all__ = ["Arm", "Joint", "PlanarArm", "SpatialArm", "rotation_rpy"]
 
 
@@ -44,11 +46,11 @@ def _vector(name: str, value: Any, size: int) -> np.ndarray:
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r}: must be {size} real numbers") from None
+        raise ValueError(f"{name} = {show(value)}: must be {size} real numbers") from None
     if arr.shape != (size,):
-        raise ValueError(f"{name} = {value!r}: must be {size} real numbers")
+        raise ValueError(f"{name} = {show(value)}: must be {size} real numbers")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} = {value!r}: must be finite")
+        raise ValueError(f"{name} = {show(value)}: must be finite")
     return arr
 
 
@@ -57,15 +59,15 @@ def _per_link(name: str, value: Any, n: int | None) -> np.ndarray:
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r}: must be a list of real numbers") from None
+        raise ValueError(f"{name} = {show(value)}: must be a list of real numbers") from None
     if arr.ndim != 1 or arr.size == 0:
-        raise ValueError(f"{name} = {value!r}: must be a non-empty list of numbers, one a link")
+        raise ValueError(f"{name} = {show(value)}: must be a non-empty list of numbers, one a link")
     if n is not None and arr.size != n:
         raise ValueError(f"{name} has {arr.size} entries: must have one per link ({n})")
     bad = ~np.isfinite(arr)
     if bad.any():
         raise ValueError(
-            f"{name}[{int(np.flatnonzero(bad)[0])}] = {float(arr[bad][0])!r}: must be finite"
+            f"{name}[{int(np.flatnonzero(bad)[0])}] = {show(float(arr[bad][0]))}: must be finite"
         )
     return arr
 
@@ -75,7 +77,7 @@ def _inertia_tensor(name: str, value: Any) -> np.ndarray:
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r}: must be an inertia tensor") from None
+        raise ValueError(f"{name} = {show(value)}: must be an inertia tensor") from None
     if arr.shape == (3,):
         arr = np.diag(arr)
     elif arr.shape == (6,):
@@ -83,17 +85,17 @@ def _inertia_tensor(name: str, value: Any) -> np.ndarray:
         arr = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
     if arr.shape != (3, 3):
         raise ValueError(
-            f"{name} = {value!r}: must be 3 (principal), 6 (xx, yy, zz, xy, xz, yz) or 3x3 numbers"
+            f"{name} = {show(value)}: must be 3 (principal), 6 (xx, yy, zz, xy, xz, yz) or 3x3 numbers"
         )
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} = {value!r}: must be finite")
+        raise ValueError(f"{name} = {show(value)}: must be finite")
     if not np.allclose(arr, arr.T, rtol=0.0, atol=1e-12 * max(1.0, np.abs(arr).max())):
-        raise ValueError(f"{name} = {arr.tolist()!r}: an inertia tensor must be symmetric")
+        raise ValueError(f"{name} = {show(arr.tolist())}: an inertia tensor must be symmetric")
     eig = np.linalg.eigvalsh(arr)
     if eig[0] <= 0:
         raise ValueError(
-            f"{name} = {arr.tolist()!r}: must be positive definite (smallest eigenvalue "
-            f"{float(eig[0])!r} <= 0)"
+            f"{name} = {show(arr.tolist())}: must be positive definite (smallest eigenvalue "
+            f"{show(float(eig[0]))} <= 0)"
         )
     return arr
 
@@ -104,15 +106,15 @@ def _limits(value: Any, n: int) -> np.ndarray:
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"joint_limits = {value!r}: must be {n} [lower, upper] pairs") from None
+        raise ValueError(f"joint_limits = {show(value)}: must be {n} [lower, upper] pairs") from None
     if arr.shape != (n, 2):
-        raise ValueError(f"joint_limits = {value!r}: must be {n} [lower, upper] pairs (rad)")
+        raise ValueError(f"joint_limits = {show(value)}: must be {n} [lower, upper] pairs (rad)")
     if np.isnan(arr).any():
-        raise ValueError(f"joint_limits = {value!r}: must not be NaN")
+        raise ValueError(f"joint_limits = {show(value)}: must not be NaN")
     bad = np.flatnonzero(arr[:, 0] >= arr[:, 1])
     if bad.size:
         i = int(bad[0])
-        raise ValueError(f"joint_limits[{i}] = {arr[i].tolist()!r}: needs lower < upper")
+        raise ValueError(f"joint_limits[{i}] = {show(arr[i].tolist())}: needs lower < upper")
     return arr
 
 
@@ -210,12 +212,12 @@ class PlanarArm(Arm):
         bad = np.flatnonzero(lengths <= 0)
         if bad.size:
             i = int(bad[0])
-            raise ValueError(f"lengths[{i}] = {float(lengths[i])!r}: a link length must be > 0")
+            raise ValueError(f"lengths[{i}] = {show(float(lengths[i]))}: a link length must be > 0")
         masses = _per_link("masses", self.masses, n)
         bad = np.flatnonzero(masses <= 0)
         if bad.size:
             i = int(bad[0])
-            raise ValueError(f"masses[{i}] = {float(masses[i])!r}: a link mass must be > 0")
+            raise ValueError(f"masses[{i}] = {show(float(masses[i]))}: a link mass must be > 0")
         com = 0.5 * lengths if self.com is None else _per_link("com", self.com, n)
         izz = (
             masses * lengths**2 / 12
@@ -226,7 +228,7 @@ class PlanarArm(Arm):
         if bad.size:
             i = int(bad[0])
             raise ValueError(
-                f"inertias[{i}] = {float(izz[i])!r}: a link's moment of inertia must be > 0 "
+                f"inertias[{i}] = {show(float(izz[i]))}: a link's moment of inertia must be > 0 "
                 "(positive definite)"
             )
         object.__setattr__(self, "lengths", lengths)
@@ -283,12 +285,12 @@ class Joint:
         axis = _vector("axis", self.axis, 3)
         norm = float(np.linalg.norm(axis))
         if norm < 1e-12:
-            raise ValueError(f"axis = {axis.tolist()!r}: a joint axis must not be zero")
+            raise ValueError(f"axis = {show(axis.tolist())}: a joint axis must not be zero")
         object.__setattr__(self, "axis", axis / norm)
         if isinstance(self.mass, bool) or not np.isfinite(np.float64(self.mass)):
-            raise ValueError(f"mass = {self.mass!r}: must be a finite number")
+            raise ValueError(f"mass = {show(self.mass)}: must be a finite number")
         if float(self.mass) <= 0:
-            raise ValueError(f"mass = {self.mass!r}: a link mass must be > 0")
+            raise ValueError(f"mass = {show(self.mass)}: a link mass must be > 0")
         object.__setattr__(self, "mass", float(self.mass))
         object.__setattr__(self, "com", _vector("com", self.com, 3))
         object.__setattr__(self, "inertia", _inertia_tensor("inertia", self.inertia))
@@ -330,7 +332,7 @@ class SpatialArm(Arm):
 
     def __post_init__(self) -> None:
         if isinstance(self.joints, str | bytes) or not isinstance(self.joints, Sequence):
-            raise ValueError(f"joints = {self.joints!r}: must be a list of Joint definitions")
+            raise ValueError(f"joints = {show(self.joints)}: must be a list of Joint definitions")
         if len(self.joints) == 0:
             raise ValueError("joints = []: an arm needs at least one joint")
         built = []

@@ -1,16 +1,17 @@
 """What compensating the arm-platform interaction buys: one scenario run with and without it.
 
-``python -m nonholo.manipulator.compare SCENARIO.toml [SCENARIO.toml ...]`` prints a Markdown
-table of the end-effector (and, with a platform cart, the platform) errors and the torques of
-each scenario run with ``compensate = true`` and ``compensate = false``; bad input gives one
-line on stderr and exit status 2.
+``python -m nonholo.manipulator.compare [--quiet] SCENARIO.toml [SCENARIO.toml ...]`` prints a
+Markdown table of the end-effector (and, with a platform cart, the platform) errors and the
+torques of each scenario run with ``compensate = true`` and ``compensate = false``; bad input
+gives one line on stderr and exit status 2. On a terminal a progress bar on stderr counts the
+runs; ``--quiet`` (or ``-q``) turns it off.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 __all__ = ["comparison_markdown", "compensation_comparison", "main"]
@@ -27,8 +28,17 @@ COLUMNS = (
 )
 
 
-def compensation_comparison(scenario: Any) -> dict[bool, dict[str, Any]]:
+def compensation_comparison(
+    scenario: Any, progress: Callable[[str], None] | None = None
+) -> dict[bool, dict[str, Any]]:
     """Metrics of ``scenario`` (a parsed manipulator scenario) with and without compensation.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A mobile-manipulator scenario (its controller has ``compensate``).
+    progress : callable, optional
+        Called with ``"with compensation"`` and ``"without compensation"`` as each run starts.
 
     Returns
     -------
@@ -37,6 +47,8 @@ def compensation_comparison(scenario: Any) -> dict[bool, dict[str, Any]]:
     """
     out = {}
     for comp in (True, False):
+        if progress is not None:
+            progress("with compensation" if comp else "without compensation")
         ctrl = dataclasses.replace(scenario.controller, compensate=comp)
         out[comp] = dataclasses.replace(scenario, controller=ctrl).run().metrics
     return out
@@ -59,15 +71,28 @@ def comparison_markdown(rows: dict[str, dict[bool, dict[str, Any]]]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point (see the module docstring)."""
+    from nonholo._progress import closing_bars, quiet
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    flags = {"-q", "--quiet"}
+    paths = [a for a in args if a not in flags]
+    if not paths:
+        print(
+            "usage: python -m nonholo.manipulator.compare [--quiet] SCENARIO.toml ...",
+            file=sys.stderr,
+        )
+        return 2
+    with quiet(len(paths) < len(args)), closing_bars():
+        return _main(paths)
+
+
+def _main(paths: list[str]) -> int:
+    from nonholo._progress import Progress
     from nonholo.exceptions import ScenarioError, SimulationError
     from nonholo.scenario import load_scenario
 
-    args = list(sys.argv[1:] if argv is None else argv)
-    if not args:
-        print("usage: python -m nonholo.manipulator.compare SCENARIO.toml ...", file=sys.stderr)
-        return 2
-    rows = {}
-    for path in args:
+    scenarios = {}
+    for path in paths:  # every file checked before anything runs
         try:
             sc = load_scenario(path)
         except ScenarioError as exc:
@@ -76,11 +101,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not hasattr(sc.controller, "compensate"):
             print(f"compare: {path}: not a mobile-manipulator scenario (no [arm])", file=sys.stderr)
             return 2
+        scenarios[path] = sc
+    rows = {}
+    bar = Progress(2 * len(scenarios), "compare", unit="runs")
+    for path, sc in scenarios.items():
         try:
-            rows[path] = compensation_comparison(sc)
+            rows[path] = compensation_comparison(
+                sc, progress=lambda what, p=path: bar.step(f"{p} {what}")
+            )
         except SimulationError as exc:
+            bar.close(completed=False)
             print(f"compare: {path}: {exc}", file=sys.stderr)
             return 1
+    bar.close()
     print(comparison_markdown(rows), end="")
     return 0
 

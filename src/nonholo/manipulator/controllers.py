@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import minimize
 
-from nonholo._validation import as_param, check_param
+from nonholo._validation import as_param, check_param, show
 from nonholo.controllers.base import KinematicController, TorqueController, TorqueOutput
 from nonholo.manipulator.model import MobileManipulator
 from nonholo.manipulator.references import WholeBodySample
@@ -81,7 +81,7 @@ def max_manipulability_posture(model: MobileManipulator) -> np.ndarray:
 def _gain(name: str, value: Any) -> float:
     g = as_param(name, value)
     if np.ndim(g):
-        raise ValueError(f"{name} = {value!r}: must be one number (shared by every robot)")
+        raise ValueError(f"{name} = {show(value)}: must be one number (shared by every robot)")
     check_param(name, g, lambda a: a > 0, "must be > 0")
     return float(g)
 
@@ -89,7 +89,7 @@ def _gain(name: str, value: Any) -> float:
 def _nonneg(name: str, value: Any) -> float:
     g = as_param(name, value)
     if np.ndim(g):
-        raise ValueError(f"{name} = {value!r}: must be one number (shared by every robot)")
+        raise ValueError(f"{name} = {show(value)}: must be one number (shared by every robot)")
     check_param(name, g, lambda a: a >= 0, "must be >= 0")
     return float(g)
 
@@ -130,7 +130,7 @@ class _EndEffectorLaw(TorqueController):
 
     def _check(self) -> None:
         if not isinstance(self.model, MobileManipulator):
-            raise ValueError(f"model = {self.model!r}: must be a MobileManipulator")
+            raise ValueError(f"model = {show(self.model)}: must be a MobileManipulator")
         object.__setattr__(self, "kp", _gain("kp", self.kp))
         object.__setattr__(self, "kd", _gain("kd", self.kd))
         object.__setattr__(self, "k_posture", _nonneg("k_posture", self.k_posture))
@@ -142,7 +142,7 @@ class _EndEffectorLaw(TorqueController):
         )
         object.__setattr__(self, "damping", _gain("damping", self.damping))
         if not isinstance(self.compensate, bool):
-            raise ValueError(f"compensate = {self.compensate!r}: must be true or false")
+            raise ValueError(f"compensate = {show(self.compensate)}: must be true or false")
         n = self.model.n_joints
         if self.posture is None:
             posture = max_manipulability_posture(self.model)
@@ -150,9 +150,9 @@ class _EndEffectorLaw(TorqueController):
             try:
                 posture = np.array(self.posture, dtype=float)
             except (TypeError, ValueError):
-                raise ValueError(f"posture = {self.posture!r}: must be {n} joint angles") from None
+                raise ValueError(f"posture = {show(self.posture)}: must be {n} joint angles") from None
             if posture.shape != (n,) or not np.all(np.isfinite(posture)):
-                raise ValueError(f"posture = {self.posture!r}: must be {n} finite joint angles")
+                raise ValueError(f"posture = {show(self.posture)}: must be {n} finite joint angles")
         posture.setflags(write=False)
         object.__setattr__(self, "posture", posture)
 
@@ -248,9 +248,9 @@ class WholeBodyIOL(_EndEffectorLaw):
             try:
                 w = np.array(self.weights, dtype=float)
             except (TypeError, ValueError):
-                raise ValueError(f"weights = {self.weights!r}: must be {m} numbers > 0") from None
+                raise ValueError(f"weights = {show(self.weights)}: must be {m} numbers > 0") from None
             if w.shape != (m,) or not np.all(np.isfinite(w)) or np.any(w <= 0):
-                raise ValueError(f"weights = {self.weights!r}: must be {m} finite numbers > 0")
+                raise ValueError(f"weights = {show(self.weights)}: must be {m} finite numbers > 0")
         w.setflags(write=False)
         object.__setattr__(self, "weights", w)
 
@@ -311,7 +311,7 @@ class DecentralizedTracking(_EndEffectorLaw):
         self._check()
         if not isinstance(self.kinematic, KinematicController):
             raise ValueError(
-                f"kinematic = {self.kinematic!r}: must be a KinematicController "
+                f"kinematic = {show(self.kinematic)}: must be a KinematicController "
                 "(e.g. nonholo.controllers.VelocityGain)"
             )
         object.__setattr__(self, "k4", _gain("k4", self.k4))

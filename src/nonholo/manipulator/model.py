@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from nonholo._validation import show
 from nonholo.manipulator import _kernel
 from nonholo.manipulator.arm import Arm, PlanarArm, rotation_rpy
 from nonholo.manipulator.dynamics import (
@@ -66,14 +67,14 @@ def _mount(value: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
         raise ValueError(
-            f"mount = {value!r}: must be (x, y, yaw) or (x, y, z, roll, pitch, yaw)"
+            f"mount = {show(value)}: must be (x, y, yaw) or (x, y, z, roll, pitch, yaw)"
         ) from None
     if arr.shape == (3,):
         arr = np.array([arr[0], arr[1], 0.0, 0.0, 0.0, arr[2]])
     if arr.shape != (6,):
-        raise ValueError(f"mount = {value!r}: must be (x, y, yaw) or (x, y, z, roll, pitch, yaw)")
+        raise ValueError(f"mount = {show(value)}: must be (x, y, yaw) or (x, y, z, roll, pitch, yaw)")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"mount = {value!r}: must be finite")
+        raise ValueError(f"mount = {show(value)}: must be finite")
     return arr, rotation_rpy(arr[3:]), arr[:3].copy()
 
 
@@ -120,10 +121,10 @@ class MobileManipulator:
 
     def __post_init__(self) -> None:
         if not isinstance(self.platform, Platform):
-            raise ValueError(f"platform = {self.platform!r}: must be a nonholo.Platform")
+            raise ValueError(f"platform = {show(self.platform)}: must be a nonholo.Platform")
         if self.platform.model != "physical":
             raise ValueError(
-                f"platform.model = {self.platform.model!r}: the manipulator builds on the "
+                f"platform.model = {show(self.platform.model)}: the manipulator builds on the "
                 "'physical' model (centre of mass at the tracked point)"
             )
         if self.platform.params.batch_size is not None:
@@ -132,16 +133,16 @@ class MobileManipulator:
                 "give scalar parameters (the batch runs over initial states)"
             )
         if not isinstance(self.arm, Arm):
-            raise ValueError(f"arm = {self.arm!r}: must be a PlanarArm or a SpatialArm")
+            raise ValueError(f"arm = {show(self.arm)}: must be a PlanarArm or a SpatialArm")
         mount, R_BM, p_BM = _mount(self.mount)
         if isinstance(self.arm, PlanarArm) and (mount[3] != 0 or mount[4] != 0):
             raise ValueError(
-                f"mount = {mount.tolist()!r}: a planar arm moves in the platform's plane, so its "
+                f"mount = {show(mount.tolist())}: a planar arm moves in the platform's plane, so its "
                 "mount's roll and pitch must be 0"
             )
         g = self.gravity
         if isinstance(g, bool) or not isinstance(g, int | float) or not np.isfinite(g) or g < 0:
-            raise ValueError(f"gravity = {g!r}: must be a finite number >= 0")
+            raise ValueError(f"gravity = {show(g)}: must be a finite number >= 0")
         object.__setattr__(self, "gravity", float(g))
         mount.setflags(write=False)
         object.__setattr__(self, "mount", mount)

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from nonholo._validation import check_vector, positive_number
+from nonholo._validation import check_vector, positive_number, show
 from nonholo.references.base import Reference, RefSample, sample_for
 
 __all__ = [
@@ -58,11 +58,11 @@ def _point(name: str, value: Any) -> tuple[float, float, float]:
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r}: must be 2 or 3 numbers") from None
+        raise ValueError(f"{name} = {show(value)}: must be 2 or 3 numbers") from None
     if arr.shape not in ((2,), (3,)):
-        raise ValueError(f"{name} = {value!r}: must be 2 or 3 numbers")
+        raise ValueError(f"{name} = {show(value)}: must be 2 or 3 numbers")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} = {value!r}: must be finite")
+        raise ValueError(f"{name} = {show(value)}: must be finite")
     return (float(arr[0]), float(arr[1]), float(arr[2]) if arr.size == 3 else 0.0)
 
 
@@ -182,18 +182,18 @@ class EEWaypoints(EndEffectorReference):
     def __post_init__(self) -> None:
         pts = [_point(f"points[{i}]", p) for i, p in enumerate(self.points)]
         if len(pts) < 2:
-            raise ValueError(f"points = {self.points!r}: needs at least two waypoints")
+            raise ValueError(f"points = {show(self.points)}: needs at least two waypoints")
         object.__setattr__(self, "points", tuple(pts))
         object.__setattr__(self, "speed", positive_number("speed", self.speed))
         st = float(check_vector("start_time", [self.start_time], 1)[0])
         if st < 0:
-            raise ValueError(f"start_time = {st!r}: must be >= 0")
+            raise ValueError(f"start_time = {show(st)}: must be >= 0")
         object.__setattr__(self, "start_time", st)
         P = np.array(pts)
         lengths = np.linalg.norm(np.diff(P, axis=0), axis=1)
         if np.any(lengths == 0):
             i = int(np.flatnonzero(lengths == 0)[0])
-            raise ValueError(f"points[{i + 1}] = {pts[i + 1]!r}: repeats the previous waypoint")
+            raise ValueError(f"points[{i + 1}] = {show(pts[i + 1])}: repeats the previous waypoint")
 
     @property
     def times(self) -> np.ndarray:
@@ -245,10 +245,10 @@ class WholeBodyReference:
     def __post_init__(self) -> None:
         if not isinstance(self.end_effector, EndEffectorReference):
             raise ValueError(
-                f"end_effector = {self.end_effector!r}: must be an EndEffectorReference"
+                f"end_effector = {show(self.end_effector)}: must be an EndEffectorReference"
             )
         if self.base is not None and not isinstance(self.base, Reference):
-            raise ValueError(f"base = {self.base!r}: must be a nonholo.references.Reference")
+            raise ValueError(f"base = {show(self.base)}: must be a nonholo.references.Reference")
 
     @property
     def duration(self) -> float:

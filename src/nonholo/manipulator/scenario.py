@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from nonholo._validation import show
 from nonholo.controllers.velocity_gain import VelocityGain
 from nonholo.exceptions import ScenarioError
 from nonholo.manipulator.arm import PlanarArm, SpatialArm
@@ -143,13 +144,13 @@ class _Table(_Reader):
             return not isinstance(x, bool) and isinstance(x, int | float) and math.isfinite(x)
 
         if not ok(v, 0):
-            self.fail(f"[{self.table}] {key} = {v!r}: must be finite numbers")
+            self.fail(f"[{self.table}] {key} = {show(v)}: must be finite numbers")
         return v
 
     def boolean(self, key: str, default: bool) -> bool:
         v = self.data.get(key, default)
         if not isinstance(v, bool):
-            self.fail(f"[{self.table}] {key} = {v!r}: must be true or false")
+            self.fail(f"[{self.table}] {key} = {show(v)}: must be true or false")
         return v
 
     def choice(self, key: str, choices: tuple[str, ...], default: str | None = None) -> str:
@@ -167,7 +168,7 @@ def _arm(source: str, data: Any) -> tuple[Any, Any, Any, float, np.ndarray | Non
     kind = tab.get("type")
     if not isinstance(kind, str) or kind not in _ARM_KEYS:
         raise ScenarioError(
-            f"{source}: [arm] type = {kind!r}: must be one of {', '.join(map(repr, _ARM_KEYS))}"
+            f"{source}: [arm] type = {show(kind)}: must be one of {', '.join(map(repr, _ARM_KEYS))}"
         )
     r = _Table(source, "arm", data, (*_ARM_COMMON, *_ARM_KEYS[kind]))
     limits = r.numbers("joint_limits", default=False)
@@ -194,7 +195,7 @@ def _arm(source: str, data: Any) -> tuple[Any, Any, Any, float, np.ndarray | Non
     initial = r.numbers("initial", default=[0.0] * arm.n_joints)
     init = np.array(initial, dtype=float)
     if init.shape != (arm.n_joints,):
-        r.fail(f"[arm] initial = {initial!r}: must be {arm.n_joints} joint angles (rad)")
+        r.fail(f"[arm] initial = {show(initial)}: must be {arm.n_joints} joint angles (rad)")
     return arm, mount, r, float(gravity), init
 
 
@@ -223,7 +224,7 @@ def parse(data: dict[str, Any], source: str = "<scenario>") -> ManipulatorScenar
     kind = etab.get("type") if isinstance(etab, dict) else None
     if not isinstance(kind, str) or kind not in EE_REFERENCES:
         raise ScenarioError(
-            f"{source}: [end_effector] type = {kind!r}: must be one of "
+            f"{source}: [end_effector] type = {show(kind)}: must be one of "
             f"{', '.join(map(repr, EE_REFERENCES))}"
         )
     cls, keys = EE_REFERENCES[kind]
@@ -234,7 +235,7 @@ def parse(data: dict[str, Any], source: str = "<scenario>") -> ManipulatorScenar
     law_kind = ctab.get("type", "whole_body") if isinstance(ctab, dict) else None
     if not isinstance(law_kind, str) or law_kind not in _LAW_KEYS:
         raise ScenarioError(
-            f"{source}: [controller] type = {law_kind!r}: must be one of "
+            f"{source}: [controller] type = {show(law_kind)}: must be one of "
             f"{', '.join(map(repr, _LAW_KEYS))}"
         )
     cr = _Table(source, "controller", ctab, (*_LAW_COMMON, *_LAW_KEYS[law_kind]))
@@ -256,7 +257,7 @@ def parse(data: dict[str, Any], source: str = "<scenario>") -> ManipulatorScenar
         rkind = rtab.get("type") if isinstance(rtab, dict) else None
         if not isinstance(rkind, str) or rkind not in REFERENCES or rkind == "pose":
             names = ", ".join(repr(k) for k in REFERENCES if k != "pose")
-            raise ScenarioError(f"{source}: [reference] type = {rkind!r}: must be one of {names}")
+            raise ScenarioError(f"{source}: [reference] type = {show(rkind)}: must be one of {names}")
         rr = _Reader(source, "reference", rtab, ("type", *REFERENCES[rkind].keys))
         base_ref = rr.build_entry(REFERENCES[rkind])
         law_keys = {k: float(cr.numbers(k)) for k in ("k1", "k2", "ky") if k in cr.data}
@@ -295,7 +296,7 @@ def parse(data: dict[str, Any], source: str = "<scenario>") -> ManipulatorScenar
     if sr.has("control_period"):
         sim["control_period"] = sr.number("control_period")
     if sim["output_every"] < 1:
-        sr.fail(f"[simulation] output_every = {sim['output_every']!r}: must be >= 1")
+        sr.fail(f"[simulation] output_every = {show(sim['output_every'])}: must be >= 1")
     try:
         check_timing(reference, sim["t_final"], sim["dt"], sim.get("control_period"))
     except ValueError as exc:

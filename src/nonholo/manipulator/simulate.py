@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from nonholo._validation import show
 from nonholo.controllers.base import TorqueController
 from nonholo.exceptions import SimulationError
 from nonholo.manipulator.references import WholeBodyReference
@@ -29,11 +30,11 @@ def _state(name: str, value: Any, size: int) -> np.ndarray:
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r}: must be {size} real numbers (or N rows)") from None
+        raise ValueError(f"{name} = {show(value)}: must be {size} real numbers (or N rows)") from None
     if arr.ndim not in (1, 2) or arr.shape[-1] != size:
         raise ValueError(f"{name} has shape {arr.shape}: must be ({size},) or (N, {size})")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} = {value!r}: must be finite")
+        raise ValueError(f"{name} = {show(value)}: must be finite")
     return arr
 
 
@@ -111,13 +112,13 @@ def simulate_manipulator(
         )
     if not isinstance(reference, WholeBodyReference):
         raise ValueError(
-            f"reference = {reference!r}: must be a WholeBodyReference (an end-effector "
+            f"reference = {show(reference)}: must be a WholeBodyReference (an end-effector "
             "reference, optionally with a reference cart for the platform)"
         )
     if method != "rk4":
-        raise ValueError(f"method = {method!r}: the mobile manipulator integrates with 'rk4' only")
+        raise ValueError(f"method = {show(method)}: the mobile manipulator integrates with 'rk4' only")
     if fast is not None and not isinstance(fast, bool):
-        raise ValueError(f"fast = {fast!r}: must be true, false or none")
+        raise ValueError(f"fast = {show(fast)}: must be true, false or none")
     model = getattr(controller, "model", None)
     if fast is not None and model is not None:
         model._use_kernel(fast)  # raises if fast=True and numba is missing
@@ -127,7 +128,7 @@ def simulate_manipulator(
         or not isinstance(output_every, int | np.integer)
         or output_every < 1
     ):
-        raise ValueError(f"output_every = {output_every!r}: must be a whole number >= 1")
+        raise ValueError(f"output_every = {show(output_every)}: must be a whole number >= 1")
 
     nq, nn = plant.n_q, plant.n_nu
     q0a = _state("q0", q0, nq)

@@ -26,6 +26,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from nonholo._validation import show
+
 __all__ = ["planar_equations"]
 
 
@@ -45,7 +47,7 @@ def planar_equations(
     import sympy as sp
 
     if n < 1:
-        raise ValueError(f"n = {n!r}: a planar arm needs at least one link")
+        raise ValueError(f"n = {show(n)}: a planar arm needs at least one link")
     q = sp.symbols(f"q0:{3 + n}", real=True)
     qd = sp.symbols(f"qd0:{3 + n}", real=True)
     m, I_, mx, my, mpsi = sp.symbols("m I m_x m_y psi_M", real=True)

@@ -45,7 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nonholo._validation import check_param
+from nonholo._validation import check_param, show
 
 __all__ = ["Actuator"]
 
@@ -53,11 +53,11 @@ __all__ = ["Actuator"]
 def _limit(name: str, value: float | np.ndarray) -> float | np.ndarray:
     """A per-robot limit: ``inf`` or a positive finite number (or a 1-D array of them)."""
     if isinstance(value, bool):
-        raise ValueError(f"{name} = {value!r}: must be a number > 0 (or inf), not a bool")
+        raise ValueError(f"{name} = {show(value)}: must be a number > 0 (or inf), not a bool")
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r}: must be a number > 0 (or inf)") from None
+        raise ValueError(f"{name} = {show(value)}: must be a number > 0 (or inf)") from None
     if arr.ndim > 1:
         raise ValueError(f"{name} has shape {arr.shape}: must be a number or a 1-D array")
     check_param(name, arr, lambda a: ~np.isnan(a), "must be a number > 0 (or inf), not nan")
@@ -110,7 +110,7 @@ class Actuator:
             i = int(bad[0])
             where = f"[{i}]" if np.ndim(sl) else ""
             raise ValueError(
-                f"speed_limit{where} = {float(sl_a[i])!r}: the DC-motor envelope needs a finite "
+                f"speed_limit{where} = {show(float(sl_a[i]))}: the DC-motor envelope needs a finite "
                 "torque_limit (the stall torque) too"
             )
         object.__setattr__(self, "torque_limit", tl)

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from nonholo._validation import as_param, check_param, check_vector
+from nonholo._validation import as_param, check_param, check_vector, show
 from nonholo.models.actuator import Actuator
 from nonholo.models.platform import Platform
 
@@ -66,7 +66,7 @@ class TorqueDisturbance:
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
-            raise ValueError(f"kind = {self.kind!r}: must be one of {', '.join(KINDS)}")
+            raise ValueError(f"kind = {show(self.kind)}: must be one of {', '.join(KINDS)}")
         amp = check_vector("amplitude", self.amplitude, 2)
         if amp.ndim != 1:
             raise ValueError(f"amplitude has shape {amp.shape}: must be (right, left)")
@@ -99,15 +99,15 @@ def check_seed(name: str, seed: Any) -> int | np.ndarray:
         Naming the field, the value and the rule.
     """
     if isinstance(seed, bool) or isinstance(seed, str):
-        raise ValueError(f"{name} = {seed!r}: must be a whole number >= 0 or a 1-D array of them")
+        raise ValueError(f"{name} = {show(seed)}: must be a whole number >= 0 or a 1-D array of them")
     arr = np.asarray(seed)
     if arr.dtype.kind not in "iu" or arr.ndim > 1:
         raise ValueError(
-            f"{name} = {seed!r}: must be a whole number >= 0 or a 1-D array of them (one per robot)"
+            f"{name} = {show(seed)}: must be a whole number >= 0 or a 1-D array of them (one per robot)"
         )
     if np.any(arr < 0):
         bad = arr if arr.ndim == 0 else arr[np.flatnonzero(arr < 0)[0]]
-        raise ValueError(f"{name} = {int(bad)!r}: a seed must be >= 0")
+        raise ValueError(f"{name} = {show(int(bad))}: a seed must be >= 0")
     if arr.ndim == 0:
         return int(arr)
     if arr.size == 0:
@@ -178,12 +178,12 @@ class RandomDisturbance:
         object.__setattr__(self, "bound", b)
         f = as_param("bandwidth", self.bandwidth)
         if np.ndim(f):
-            raise ValueError(f"bandwidth = {self.bandwidth!r}: must be one number (Hz)")
+            raise ValueError(f"bandwidth = {show(self.bandwidth)}: must be one number (Hz)")
         check_param("bandwidth", f, lambda a: a > 0, "must be > 0 (Hz)")
         object.__setattr__(self, "bandwidth", f)
         n = self.n_components
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
-            raise ValueError(f"n_components = {n!r}: must be a whole number >= 1")
+            raise ValueError(f"n_components = {show(n)}: must be a whole number >= 1")
         object.__setattr__(self, "n_components", int(n))
         object.__setattr__(self, "seed", check_seed("seed", self.seed))
         seeds = np.atleast_1d(self.seed)
@@ -276,11 +276,11 @@ class DisturbedPlatform(Platform):
             self.disturbance, TorqueDisturbance | RandomDisturbance
         ):
             raise ValueError(
-                f"disturbance = {self.disturbance!r}: must be a TorqueDisturbance, a "
+                f"disturbance = {show(self.disturbance)}: must be a TorqueDisturbance, a "
                 "RandomDisturbance or None"
             )
         if self.actuator is not None and not isinstance(self.actuator, Actuator):
-            raise ValueError(f"actuator = {self.actuator!r}: must be an Actuator or None")
+            raise ValueError(f"actuator = {show(self.actuator)}: must be an Actuator or None")
 
     def applied_torque(
         self, t: float | np.ndarray, q: np.ndarray, V: np.ndarray, tau: np.ndarray

@@ -56,6 +56,7 @@ from typing import Literal
 
 import numpy as np
 
+from nonholo._validation import show
 from nonholo.models._arrays import matrix, vector
 from nonholo.models.params import PlatformParams
 
@@ -94,9 +95,9 @@ class Platform:
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, PlatformParams):
-            raise ValueError(f"params = {self.params!r}: must be a PlatformParams instance")
+            raise ValueError(f"params = {show(self.params)}: must be a PlatformParams instance")
         if self.model not in MODELS:
-            raise ValueError(f"model = {self.model!r}: must be one of {', '.join(MODELS)}")
+            raise ValueError(f"model = {show(self.model)}: must be one of {', '.join(MODELS)}")
         if self.model == "paper":
             p = self.params
             inertia, md2 = np.broadcast_arrays(
@@ -107,8 +108,8 @@ class Platform:
                 i = int(bad[0])
                 where = f"[{i}]" if p.batch_size is not None else ""
                 raise ValueError(
-                    f"inertia{where} = {float(inertia[i])!r}: the paper model needs inertia > "
-                    f"mass * com_offset**2 = {float(md2[i])!r} (inertia is about the tracked point)"
+                    f"inertia{where} = {show(float(inertia[i]))}: the paper model needs inertia > "
+                    f"mass * com_offset**2 = {show(float(md2[i]))} (inertia is about the tracked point)"
                 )
 
     # ------------------------------------------------------------------ geometry, Eq. (1)-(6)

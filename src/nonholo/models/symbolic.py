@@ -66,6 +66,7 @@ from typing import Any
 import numpy as np
 import sympy as sp
 
+from nonholo._validation import show
 from nonholo.models.params import PlatformParams
 from nonholo.models.platform import MODELS
 
@@ -301,7 +302,7 @@ class PlatformEquations:
     def _expression(self, quantity: str | Expr) -> Expr:
         if isinstance(quantity, str):
             if quantity not in QUANTITIES:
-                raise ValueError(f"quantity = {quantity!r}: must be one of {', '.join(QUANTITIES)}")
+                raise ValueError(f"quantity = {show(quantity)}: must be one of {', '.join(QUANTITIES)}")
             return getattr(self, quantity)
         if isinstance(quantity, sp.MatrixBase):
             return sp.ImmutableMatrix(quantity)
@@ -424,7 +425,7 @@ def derive_platform(model: str = "physical") -> PlatformEquations:
     [d*m*w,      0]])
     """
     if model not in MODELS:
-        raise ValueError(f"model = {model!r}: must be one of {', '.join(MODELS)}")
+        raise ValueError(f"model = {show(model)}: must be one of {', '.join(MODELS)}")
     sym = _symbols()
     q, q_dot, q_ddot = sym["q"], sym["q_dot"], sym["q_ddot"]
     V, tau = sym["V"], sym["tau"]
@@ -568,7 +569,7 @@ def _is_zero(expr: Any) -> bool:
     return sp.simplify(expr) == 0
 
 
-def latex_report(model: str = "physical") -> str:
+def latex_report(model: str = "physical", progress: Callable[[str], None] | None = None) -> str:
     r"""The derived equations of one model in LaTeX, next to the paper's equation numbers.
 
     Each block carries the paper's label (``Eq. (1)``, ``Eq. (2)``, ``Eq. (4)-(6)``,
@@ -578,6 +579,9 @@ def latex_report(model: str = "physical") -> str:
     Parameters
     ----------
     model : {"physical", "paper"}
+    progress : callable, optional
+        Called with the name of each of the two stages as it starts (the derivation; the
+        comparison with the print and the LaTeX), for example :meth:`nonholo._progress.Progress.step`.
 
     Returns
     -------
@@ -589,7 +593,11 @@ def latex_report(model: str = "physical") -> str:
     ValueError
         For an unknown model.
     """
+    step = progress if progress is not None else (lambda name: None)
+    if model in MODELS:
+        step("deriving the equations (sympy)")
     eqs = derive_platform(model)
+    step("comparing them with the print, writing LaTeX")
     s = eqs.symbols
     printed = printed_equations(eqs)
     names = {
@@ -663,7 +671,7 @@ def latex_report(model: str = "physical") -> str:
     )
 
     parts = [
-        f"% Platform equations, model {model!r}, derived with sympy by nonholo.models.symbolic.",
+        f"% Platform equations, model {show(model)}, derived with sympy by nonholo.models.symbolic.",
         "% Equation numbers are those of NSC 92-2213-E-164-001, Section 2.",
         rf"\subsection*{{Platform model ``{model}''}}",
         where,

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nonholo._validation import show
+
 __all__ = ["RefSample", "Reference", "flat_output_velocity", "offset_point", "sample_for"]
 
 
@@ -101,8 +103,8 @@ class Reference(ABC):
         if np.any(bad):
             t_bad = float(t.ravel()[np.flatnonzero(bad.ravel())[0]])
             raise ValueError(
-                f"t = {t_bad!r}: outside the reference's time range [0, duration = "
-                f"{self.duration!r}] s"
+                f"t = {show(t_bad)}: outside the reference's time range [0, duration = "
+                f"{show(self.duration)}] s"
             )
         return t
 

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from nonholo._validation import as_param, check_param, check_vector
+from nonholo._validation import as_param, check_param, check_vector, show
 from nonholo.references.base import Reference, RefSample, offset_point
 from nonholo.references.waypoints import Waypoints
 from nonholo.tracking import wrap_angle
@@ -56,7 +56,7 @@ _BLOCK = 2_000_000  # points x grid entries per distance block (memory of the gl
 def _scalar(name: str, value: Any) -> float:
     v = as_param(name, value)
     if np.ndim(v):
-        raise ValueError(f"{name} = {value!r}: must be a scalar")
+        raise ValueError(f"{name} = {show(value)}: must be a scalar")
     return float(v)
 
 
@@ -275,7 +275,7 @@ class CirclePath(Path):
             or not isinstance(d, int | float | np.integer | np.floating)
             or (d not in (1, -1))
         ):
-            raise ValueError(f"direction = {d!r}: must be 1 (counter-clockwise) or -1 (clockwise)")
+            raise ValueError(f"direction = {show(d)}: must be 1 (counter-clockwise) or -1 (clockwise)")
         object.__setattr__(self, "direction", int(d))
 
     @property
@@ -605,13 +605,13 @@ class SplinePath(Path):
 
 def _length(name: str, value: Any) -> float:
     if isinstance(value, bool):
-        raise ValueError(f"{name} = {value!r}: must be a real number, not a bool")
+        raise ValueError(f"{name} = {show(value)}: must be a real number, not a bool")
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r}: must be a real number > 0") from None
+        raise ValueError(f"{name} = {show(value)}: must be a real number > 0") from None
     if not v > 0:  # also refuses nan
-        raise ValueError(f"{name} = {value!r}: must be > 0 (inf for an unbounded path)")
+        raise ValueError(f"{name} = {show(value)}: must be > 0 (inf for an unbounded path)")
     return v
 
 
@@ -656,7 +656,7 @@ class PathReference(Reference):
     def __post_init__(self) -> None:
         if not isinstance(self.path, Path):
             raise ValueError(
-                f"path = {self.path!r}: must be a nonholo.references.paths.Path "
+                f"path = {show(self.path)}: must be a nonholo.references.paths.Path "
                 "(LinePath, CirclePath or SplinePath)"
             )
         speed = _scalar("speed", self.speed)
@@ -732,7 +732,7 @@ def path_reference(
     [2.0, 0.5]
     """
     if shape not in SHAPE_KEYS:
-        raise ValueError(f"shape = {shape!r}: must be one of {', '.join(map(repr, SHAPE_KEYS))}")
+        raise ValueError(f"shape = {show(shape)}: must be one of {', '.join(map(repr, SHAPE_KEYS))}")
     given = {
         "start": start,
         "heading": heading,
@@ -750,8 +750,8 @@ def path_reference(
             value = given[key]
             if value is not None:
                 raise ValueError(
-                    f"{key} = {value!r}: applies only to shape {other!r}, not {shape!r} "
-                    f"(the keys of {shape!r} are {', '.join(SHAPE_KEYS[shape])})"
+                    f"{key} = {show(value)}: applies only to shape {show(other)}, not {show(shape)} "
+                    f"(the keys of {show(shape)} are {', '.join(SHAPE_KEYS[shape])})"
                 )
     kw = {k: (d if given[k] is None else given[k]) for k, d in SHAPE_KEYS[shape].items()}
     path: Path

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.interpolate import BSpline, make_interp_spline
 
-from nonholo._validation import as_param, check_param
+from nonholo._validation import as_param, check_param, show
 from nonholo.references.base import Reference, RefSample, flat_output_velocity, offset_point
 from nonholo.tracking import wrap_angle
 
@@ -114,7 +114,7 @@ class Waypoints(Reference):
     def __post_init__(self) -> None:
         speed = as_param("speed", self.speed)
         if np.ndim(speed):
-            raise ValueError(f"speed = {self.speed!r}: must be a scalar")
+            raise ValueError(f"speed = {show(self.speed)}: must be a scalar")
         check_param("speed", speed, lambda a: a > 0, "must be > 0")
         object.__setattr__(self, "speed", speed)
 
@@ -234,7 +234,7 @@ def _check_points(points: Sequence[Sequence[float]] | np.ndarray) -> np.ndarray:
         p = np.array(points, dtype=float)
     except (TypeError, ValueError):
         raise ValueError(
-            f"points = {points!r}: must be an (M, 2) array of real (x, y) waypoints"
+            f"points = {show(points)}: must be an (M, 2) array of real (x, y) waypoints"
         ) from None
     if p.ndim != 2 or p.shape[1] != 2:
         raise ValueError(f"points has shape {p.shape}: must be an (M, 2) array of (x, y) waypoints")

@@ -48,6 +48,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.figure import Figure
 
+from nonholo._validation import show
 from nonholo.viz.style import COLORS, RC
 
 __all__ = [
@@ -131,7 +132,7 @@ def _geometry(name: str, value: Any, n: int) -> np.ndarray | None:
         return None
     a = np.asarray(value, dtype=float)
     if a.ndim > 1 or (a.ndim == 1 and a.size != n) or not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} = {a!r}: must be one finite number or one per robot ({n})")
+        raise ValueError(f"{name} = {show(a)}: must be one finite number or one per robot ({n})")
     return np.broadcast_to(a, (n,)).copy()
 
 
@@ -374,14 +375,14 @@ def check_video_target(out: Path, n_frames: int) -> str | None:
     suffix = out.suffix.lower()
     if suffix not in SUFFIXES:
         raise ValueError(
-            f"out = {str(out)!r}: unknown animation format {out.suffix or '(no suffix)'!r}: "
+            f"out = {show(str(out))}: unknown animation format {show(out.suffix or '(no suffix)')}: "
             "use .gif (Pillow) or .mp4 (ffmpeg)"
         )
     if suffix == ".mp4":
         ffmpeg = shutil.which("ffmpeg")
         if ffmpeg is None:
             raise ValueError(
-                f"out = {str(out)!r}: writing .mp4 needs ffmpeg on PATH, which was not found: "
+                f"out = {show(str(out))}: writing .mp4 needs ffmpeg on PATH, which was not found: "
                 "install ffmpeg (e.g. apt-get install ffmpeg) or write a .gif"
             )
         return ffmpeg
@@ -426,7 +427,7 @@ def _number(name: str, value: Any, lo: float, hi: float, rule: str) -> float:
     except (TypeError, ValueError):
         x = math.nan
     if not (math.isfinite(x) and lo < x <= hi):
-        raise ValueError(f"{name} = {value!r}: must be {rule}")
+        raise ValueError(f"{name} = {show(value)}: must be {rule}")
     return x
 
 
@@ -491,7 +492,7 @@ def animate(
     out = Path(out)
     fps = _number("fps", fps, 0.0, 240.0, "finite, > 0 and <= 240")
     if engine not in ENGINES:
-        raise ValueError(f"engine = {engine!r}: must be one of {', '.join(ENGINES)}")
+        raise ValueError(f"engine = {show(engine)}: must be one of {', '.join(ENGINES)}")
     if trail is not None:
         trail = _number("trail", trail, 0.0, math.inf, "finite and > 0 (s), or None")
     dpi = _number("dpi", dpi, 9.999, 600.0, "in [10, 600]")
@@ -507,7 +508,7 @@ def animate(
     n = data.q.shape[0]
     if robot is not None:
         if isinstance(robot, bool) or not isinstance(robot, int | np.integer) or not 0 <= robot < n:
-            raise ValueError(f"robot = {robot!r}: must be an integer in [0, {n - 1}]")
+            raise ValueError(f"robot = {show(robot)}: must be an integer in [0, {n - 1}]")
         data = _select(data, int(robot))
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=out.suffix)
