@@ -1,4 +1,5 @@
-"""Shared fixtures: a seeded random generator; matplotlib never opens a window."""
+"""Shared fixtures: a seeded random generator; matplotlib never opens a window. In CI every
+distribution of the ``test`` extra must be installed, or the session stops before any test."""
 
 from __future__ import annotations
 
@@ -17,3 +18,10 @@ import pytest
 def rng() -> np.random.Generator:
     """A generator with a fixed seed, so every run draws the same states."""
     return np.random.default_rng(12345)
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """In CI, stop at once when a distribution of the ``test`` extra is not installed."""
+    from testdeps import check_session
+
+    check_session(session)

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from nonholo.cli import main
+from testdeps import require
 
 ROOT = Path(__file__).parents[1]
 
@@ -110,7 +111,7 @@ def test_simulate_shipped_line_scenario_without_plots(tmp_path: Path) -> None:
 def test_equations_prints_latex_with_equation_numbers(
     model: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    pytest.importorskip("sympy")
+    require("sympy")
     assert main(["equations", "--model", model]) == 0
     out = capsys.readouterr().out
     assert "Eq. (1)" in out and "Eq. (8)" in out

@@ -12,6 +12,7 @@ import pytest
 from nonholo.cli import main
 from nonholo.compare import compare, comparison_csv, comparison_metrics
 from nonholo.scenario import parse_scenario
+from testdeps import require
 
 SCENARIO = {
     "platform": {"mass": 10.0, "inertia": 5.0, "wheel_radius": 0.2, "friction": 0.05},
@@ -132,7 +133,7 @@ def test_backstepping_needs_a_torque_loop(
 
 
 def test_linear_designs_take_part_and_converge() -> None:
-    pytest.importorskip("control")
+    require("control")
     data = {**SCENARIO, "simulation": {"t_final": 12.0, "dt": 0.01}, "controller": {"k4": 10.0}}
     results = compare(parse_scenario(data), ["lqr", "hinf"])
     for name, res in results.items():
@@ -140,7 +141,7 @@ def test_linear_designs_take_part_and_converge() -> None:
 
 
 def test_hinf_needs_a_torque_loop() -> None:
-    pytest.importorskip("control")
+    require("control")
     data = {**SCENARIO, "controller": {"torque": "none"}}
     with pytest.raises(ValueError, match="'hinf' is a torque controller"):
         compare(parse_scenario(data), ["hinf"])

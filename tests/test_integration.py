@@ -17,6 +17,7 @@ from nonholo.montecarlo import (
     run_montecarlo,
     stack_scenarios,
 )
+from testdeps import require
 
 NONIDEAL = """
 [platform]
@@ -114,7 +115,7 @@ def test_montecarlo_reports_a_fallback_to_single_runs(
 
 
 def test_mujoco_refuses_coulomb_friction_it_cannot_model() -> None:
-    pytest.importorskip("mujoco")
+    require("mujoco")
     from nonholo.engines.mujoco import MujocoPlatform
     from nonholo.models import DisturbedPlatform, PlatformParams
     from nonholo.models.actuator import Actuator

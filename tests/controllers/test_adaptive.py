@@ -13,6 +13,7 @@ from nonholo.controllers import AdaptiveBackstepping, Backstepping, VelocityGain
 from nonholo.controllers.adaptive import PARAMETERS, regressor_entries
 from nonholo.models.disturbance import DisturbedPlatform, TorqueDisturbance
 from nonholo.references import Circle, FigureEight
+from testdeps import require
 
 #: Known to the controller. The Coulomb width is 0.1 rad/s (not the default 0.01) because the
 #: figure eight's wheels reverse (down to -0.55 rad/s): the tanh's slope at rest, c / width,
@@ -39,7 +40,7 @@ def reduced_mass(params: nh.PlatformParams, model: str = "physical") -> np.ndarr
 # ---------------------------------------------------------------------- the regressor
 @pytest.mark.parametrize("model", ["physical", "paper"])
 def test_regressor_times_theta_is_the_reduced_dynamics_symbolically(model):
-    sp = pytest.importorskip("sympy")
+    sp = require("sympy")
     from nonholo.models.symbolic import derive_platform
 
     eqs = derive_platform(model)

@@ -28,9 +28,10 @@ from nonholo.controllers import (
 from nonholo.references import Circle, FigureEight
 from nonholo.scenario import parse_scenario
 from nonholo.tracking import error_rate
+from testdeps import require
 
-ct = pytest.importorskip("control")
-pytest.importorskip("slycot")
+ct = require("control")
+require("slycot")
 
 V_R_POINTS = [(2.5, 1.0), (1.0, 0.0), (0.5, -0.8), (0.0, 1.0), (3.0, 2.5)]
 PAPER = {"mass": 10.0, "inertia": 5.0, "wheel_radius": 2.0, "half_track": 0.5}

@@ -20,6 +20,8 @@ from nonholo.controllers import (
     NeuralCompensator,
     VelocityGain,
 )
+from nonholo.controllers.neural import MAX_BASIS
+from nonholo.exceptions import ScenarioError
 from nonholo.models.disturbance import DisturbedPlatform, TorqueDisturbance
 from nonholo.references import Circle, FigureEight
 from nonholo.scenario import parse_scenario
@@ -174,6 +176,30 @@ def test_bad_arguments_raise_one_clear_error(kwargs, message):
     args = {"kinematic": LAW, "model": nh.Platform(NOMINAL)} | kwargs
     with pytest.raises(ValueError, match=message):
         NeuralCompensator(**args)
+
+
+def test_a_grid_too_large_names_its_basis_and_memory():
+    # n_grid = 50 would ask for 2 * 125 000 weights per robot: refused before any array exists
+    with pytest.raises(ValueError) as err:
+        NeuralCompensator(LAW, nh.Platform(NOMINAL), n_grid=50)
+    msg = str(err.value)
+    assert msg.startswith("n_grid = 50: 125000 basis functions per row, 250000 weights per robot")
+    assert "1.91 MiB per robot" in msg  # 250 000 floats of 8 bytes
+    assert msg.endswith("n_grid must be <= 16 (4096 basis functions per row)")
+    with pytest.raises(ValueError, match=r"^n_grid = 17: 4913 basis functions per row"):
+        NeuralCompensator(LAW, nh.Platform(NOMINAL), n_grid=17)
+    largest = NeuralCompensator(LAW, nh.Platform(NOMINAL), n_grid=16)  # the bound itself
+    assert largest.n_states == 2 * 16**3 == 2 * MAX_BASIS
+    assert largest.initial_state(2).shape == (2, 8192)
+
+
+def test_a_scenario_file_with_a_grid_too_large_is_refused():
+    data = {
+        **SCENARIO,
+        "controller": {**SCENARIO["controller"], "torque": "neural", "n_grid": 50},
+    }
+    with pytest.raises(ScenarioError, match=r"n_grid = 50: 125000 basis functions per row"):
+        parse_scenario(data, "big.toml")
 
 
 def test_weights_accessor_refuses_another_controllers_run():

@@ -24,7 +24,9 @@ import typing
 import numpy as np
 import pytest
 
-mujoco = pytest.importorskip("mujoco")
+from testdeps import require
+
+mujoco = require("mujoco")
 
 import nonholo as nh  # noqa: E402
 from nonholo.cli import main  # noqa: E402

@@ -15,7 +15,9 @@ import json
 import numpy as np
 import pytest
 
-mujoco = pytest.importorskip("mujoco")
+from testdeps import require
+
+mujoco = require("mujoco")
 
 import nonholo as nh  # noqa: E402
 from nonholo.engines.mujoco_arm import (  # noqa: E402

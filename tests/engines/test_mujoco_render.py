@@ -7,11 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("mujoco")
+from testdeps import require
 
-import nonholo as nh
-from nonholo.engines import mujoco_render
-from nonholo.engines.mujoco_render import (
+require("mujoco")  # before the engine's modules: they need it
+
+import nonholo as nh  # noqa: E402
+from nonholo.engines import mujoco_render  # noqa: E402
+from nonholo.engines.mujoco_render import (  # noqa: E402
     BACKENDS,
     RenderUnavailableError,
     render_result,

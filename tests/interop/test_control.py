@@ -13,8 +13,9 @@ from nonholo.interop.control import (
     kinematic_system,
     platform_system,
 )
+from testdeps import require
 
-ct = pytest.importorskip("control")
+ct = require("control")
 
 V_R, W_R = 2.5, 1.0
 LAW = nh.controllers.VelocityGain(k1=2.0, k2=3.0, ky=1.5)

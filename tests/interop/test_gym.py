@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 import nonholo as nh
+from testdeps import require
 
-gym = pytest.importorskip("gymnasium")
+gym = require("gymnasium")
 
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 import nonholo as nh
+from testdeps import require
 
-pd = pytest.importorskip("pandas")
+pd = require("pandas")
 
 
 def _torque_run(q0: object) -> nh.SimResult:

@@ -16,7 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-sp = pytest.importorskip("sympy")
+from testdeps import require
+
+sp = require("sympy")
 
 from nonholo.models import Platform, PlatformParams  # noqa: E402
 from nonholo.models.symbolic import (  # noqa: E402

@@ -124,7 +124,22 @@ from nonholo.controllers.base import (
 from nonholo.models.platform import Platform
 from nonholo.references.base import RefSample
 
-__all__ = ["NeuralCompensator"]
+__all__ = ["MAX_BASIS", "NeuralCompensator"]
+
+#: Most basis functions per row (``n_grid**3``): n_grid = 16, 8192 weights, 64 KiB per robot
+#: in every state vector the integrator forms and in every stored sample (1.25 GiB per robot
+#: for 20 s stored at 1 ms). Beyond it the weights outgrow any run of this law (the default
+#: n_grid = 3 has 54); n_grid = 50 would ask for 250 000 weights, 1.9 MiB per robot per state.
+MAX_BASIS = 16**3
+
+
+def _bytes(n: float) -> str:
+    """A byte count in the unit that reads best (KiB, MiB, GiB, TiB)."""
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024:
+            return f"{n:.3g} {unit}"
+        n /= 1024
+    return f"{n:.3g} TiB"
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,13 +170,15 @@ class NeuralCompensator(TorqueController):
         ``(s_v, s_w, s_a1, s_a2)``: the grid spans ``[-s, s]`` in v (m/s), w (rad/s),
         :math:`\dot v_c` (m/s^2) and :math:`\dot w_c` (rad/s^2); each > 0 [(3, 3, 5, 5)].
     n_grid : int
-        Centres per input axis, >= 2 [3]: ``n_grid**3`` basis functions per row.
+        Centres per input axis, 2 to 16 [3]: ``n_grid**3`` basis functions per row (at most
+        :data:`MAX_BASIS`), ``2 n_grid**3`` weights per robot in the controller state.
 
     Raises
     ------
     ValueError
-        For a non-positive gain, scale or bound, a negative ``kz`` or a grid below 2,
-        naming the field, the value and the rule.
+        For a non-positive gain, scale or bound, a negative ``kz``, a grid below 2 or one
+        whose basis exceeds :data:`MAX_BASIS` (naming the number of basis functions and the
+        memory they would take per robot), naming the field, the value and the rule.
 
     Examples
     --------
@@ -210,6 +227,15 @@ class NeuralCompensator(TorqueController):
         if isinstance(n, bool) or not whole or n < 2:  # a float from a scenario file is fine
             raise ValueError(f"n_grid = {show(n)}: must be a whole number >= 2")
         n = int(n)
+        if n**3 > MAX_BASIS:
+            weights = 2 * n**3
+            raise ValueError(
+                f"n_grid = {n}: {n**3} basis functions per row, {weights} weights per robot, "
+                f"which take {_bytes(8 * weights)} per robot in every state vector of every "
+                f"step and every stored sample (a 20 s run at 1 ms stores "
+                f"{_bytes(8 * weights * 20001)} per robot); n_grid must be <= "
+                f"{round(MAX_BASIS ** (1 / 3))} ({MAX_BASIS} basis functions per row)"
+            )
         object.__setattr__(self, "n_grid", n)
         # grid points of one axis, divided by the width (spacing h = 2 / (n - 1)): the hot
         # path evaluates exp(-(x/h - c/h)^2 / 2)
