@@ -31,6 +31,7 @@ dt = 0.01
 """
 
 
+@pytest.mark.slow
 def test_simulate_writes_results_and_plots(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -132,6 +132,7 @@ def test_backstepping_needs_a_torque_loop(
     assert "is a torque controller: the scenario has torque = 'none'" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_linear_designs_take_part_and_converge() -> None:
     require("control")
     data = {**SCENARIO, "simulation": {"t_final": 12.0, "dt": 0.01}, "controller": {"k4": 10.0}}

@@ -154,6 +154,7 @@ def test_resume_after_a_partial_write_completes_without_duplicates(
     assert (out / "samples.jsonl").read_bytes() == (run10 / "samples.jsonl").read_bytes()
 
 
+@pytest.mark.slow
 def test_resume_after_killing_the_process_gives_exactly_n_unique_samples(tmp_path: Path) -> None:
     n = 200
     sc = tmp_path / "mc.toml"
@@ -246,6 +247,7 @@ amplitude = [1.0, 0.0]
 )
 
 
+@pytest.mark.slow
 def test_unstackable_and_diverging_samples_run_alone_and_pool_equals_serial(tmp_path: Path) -> None:
     text = SINGLES.encode()
     samples = build_samples(plan(3, text=text), range(3))
@@ -376,6 +378,7 @@ def test_replay_reports_a_sample_that_differs(
     assert replay(run, 2).matches
 
 
+@pytest.mark.slow
 def test_summary_percentiles_failures_worst_and_figures(tmp_path: Path) -> None:
     text = TEXT.replace(b"tolerance = 0.5", b"tolerance = 0.2")
     s = run_montecarlo(plan(12, text=text), tmp_path / "r", workers=1)
@@ -451,6 +454,7 @@ def test_bad_plans_get_one_line_errors(text: bytes, n: int, seed: int, message: 
     assert message in str(info.value) and "\n" not in str(info.value)
 
 
+@pytest.mark.slow
 def test_cli_exit_codes_and_one_line_errors(
     run10: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

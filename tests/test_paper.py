@@ -28,6 +28,7 @@ def run():  # the default reproduction as objects
     return run_paper(PaperSetup())
 
 
+@pytest.mark.slow
 def test_reference_circle_from_the_data(paper_out: Path) -> None:
     ref = json.loads((paper_out / "metrics.json").read_text())["reference"]
     assert ref["radius"] == pytest.approx(2.5, abs=1e-9)
@@ -67,6 +68,7 @@ def test_steady_torques_vanish_at_zero_offset(run) -> None:
     assert np.max(np.abs(run.torque.tau[-1])) < 1e-6
 
 
+@pytest.mark.slow
 def test_every_file_is_written(paper_out: Path, run) -> None:
     figures = paper_figures(run, paper_metrics(run))
     assert set(figures) == set(FIGURES)
@@ -111,6 +113,7 @@ def test_bad_option_exits_2(
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_com_offset_report_names_error_definition(tmp_path: Path) -> None:
     out = tmp_path / "d"
     assert (
@@ -122,6 +125,7 @@ def test_com_offset_report_names_error_definition(tmp_path: Path) -> None:
     assert "proof covers only the axle-midpoint form" in report
 
 
+@pytest.mark.slow
 def test_vector_format_writes_svg_figures(tmp_path: Path) -> None:
     out = tmp_path / "svg"
     assert (

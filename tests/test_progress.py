@@ -171,6 +171,7 @@ def test_simulate_shows_its_steps_on_a_terminal_only(
     assert not _progress.is_quiet()  # --quiet ended with the command
 
 
+@pytest.mark.slow
 def test_compare_counts_its_controllers(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -186,6 +187,7 @@ def test_compare_counts_its_controllers(
     assert capsys.readouterr().err == ""
 
 
+@pytest.mark.slow
 def test_paper_shows_its_stages(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -198,6 +200,7 @@ def test_paper_shows_its_stages(
     assert "4/4" in err
 
 
+@pytest.mark.slow
 def test_montecarlo_bar_and_quiet(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:

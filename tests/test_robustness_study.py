@@ -95,6 +95,7 @@ def test_declared_bounds_hold_for_the_plant_at_the_corner_and_over_the_montecarl
     )
 
 
+@pytest.mark.slow
 def test_controller_backstepping_on_its_own_law_gives_identical_samples(tmp_path: Path) -> None:
     text = short(STUDY[0])
     own = run_montecarlo(
@@ -112,6 +113,7 @@ def test_controller_backstepping_on_its_own_law_gives_identical_samples(tmp_path
     assert json.loads((tmp_path / "own" / "run.json").read_text())["controller"] is None
 
 
+@pytest.mark.slow
 def test_controller_takes_its_compare_table_like_a_file_with_that_own_law(tmp_path: Path) -> None:
     text = short(STUDY[0])
     raw = tomllib.loads(text.decode())
@@ -244,6 +246,7 @@ def test_a_sample_the_controller_does_not_fit_names_the_sample_and_the_controlle
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_saturated_batch_samples_replay_bit_for_bit_metrics_included(tmp_path: Path) -> None:
     # the torque metrics sum the motor (saturated) torque of one robot; a batch must sum it in
     # the same order as the sample's single run, or replay differs in the last bits

@@ -173,6 +173,7 @@ def test_kinematic_loop_takes_pose_noise_and_delay() -> None:
     assert np.max(np.abs(res.q_measured - res.q)) > 0.005
 
 
+@pytest.mark.slow
 def test_shipped_nonideal_scenario_runs_through_the_cli(tmp_path: Path) -> None:
     path = ROOT / "scenarios" / "circle_nonideal.toml"
     sc = load_scenario(path)

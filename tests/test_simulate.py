@@ -104,6 +104,7 @@ def test_rk4_is_fourth_order(plant_kind):
 
 
 # ---------------------------------------------------------------------- energy
+@pytest.mark.slow
 def test_free_platform_conserves_energy():
     # Physical model, d = 0.3: m v' = m d w^2, (I + m d^2) w' = -m d v w. V changes, but
     # v m d w^2 - w m d v w = 0, so E = (m v^2 + (I + m d^2) w^2)/2 is constant.
@@ -124,6 +125,7 @@ def test_free_platform_conserves_energy():
     assert drift.max() < 1e-8, drift
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("model", "d"), [("physical", 0.3), ("paper", 0.4)])
 def test_energy_change_is_the_integral_of_net_power(model, d):
     plant = nh.Platform(nh.PlatformParams(**PARAMS, com_offset=d, friction=0.3), model=model)
@@ -285,6 +287,7 @@ def test_zero_order_hold_final_sample_is_the_same_in_both_methods():
     np.testing.assert_allclose(b.tau[-1], a.tau[-1], rtol=0, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_dop853_agrees_with_rk4():
     # RK4 at 1 ms is accurate to ~1e-11 here (its dt/2dt difference is 1e-10 in q), so the
     # comparison measures DOP853's own error: ~5e-11 at rtol 1e-12. (At the default rtol

@@ -38,6 +38,7 @@ def reduced_mass(params: nh.PlatformParams, model: str = "physical") -> np.ndarr
 
 
 # ---------------------------------------------------------------------- the regressor
+@pytest.mark.slow
 @pytest.mark.parametrize("model", ["physical", "paper"])
 def test_regressor_times_theta_is_the_reduced_dynamics_symbolically(model):
     sp = require("sympy")
@@ -84,6 +85,7 @@ def test_torque_at_true_estimates_is_the_inverse_dynamics(model, rng):
 
 
 # ---------------------------------------------------------------------- closed loop
+@pytest.mark.slow
 def test_on_its_command_with_exact_estimates_it_is_backstepping():
     # V(0) = V_c(0) and theta_hat = theta: V_tilde = 0 solves the loop, so nothing adapts and
     # the run is Backstepping's. Numerically V_tilde is RK4's O(dt^4) error, which the
@@ -104,6 +106,7 @@ def test_on_its_command_with_exact_estimates_it_is_backstepping():
     assert 10.0 < gap[1e-2] / gap[5e-3] < 22.0, gap  # 2^4 = 16: integration error
 
 
+@pytest.mark.slow
 def test_converges_on_the_nominal_model():
     # exact initial estimates, but the start-up transient moves them (theta_tilde grows while
     # V~' M V~ / 2 falls); under the figure eight's excitation both come back
@@ -120,6 +123,7 @@ def test_converges_on_the_nominal_model():
     np.testing.assert_allclose(res.z[-1], res.z[0], rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_torque_loop_lyapunov_identity_along_a_mismatched_run():
     # d/dt (V~' M V~ / 2 + theta~' Gamma^-1 theta~ / 2) = -k4 V~' M V~ while the projection is
     # inactive: integrated along the run, to the trapezoid rule's O(dt^2)
@@ -154,6 +158,7 @@ def test_torque_loop_lyapunov_identity_along_a_mismatched_run():
     assert 3.0 < gaps[0] / gaps[1] < 5.0, gaps  # second order in dt: the gap is quadrature
 
 
+@pytest.mark.slow
 def test_perturbed_plant_stays_within_the_bounds():
     # +-30 % mass and inertia, viscous and Coulomb wheel friction the model lacks, a
     # sinusoidal wheel disturbance
@@ -201,6 +206,7 @@ def test_perturbed_plant_stays_within_the_bounds():
     assert ((res.z >= box[:, 0]) & (res.z <= box[:, 1])).all()
 
 
+@pytest.mark.slow
 def test_removes_the_velocity_error_that_unmodelled_coulomb_friction_leaves():
     # tests/models/test_friction.py's setting: Backstepping on a model without the plant's dry
     # friction settles at V - V_c = (-2 c / (rho m k4), 0) while both wheels turn forward far
@@ -258,6 +264,7 @@ def test_figure_eight_excites_every_parameter_and_the_circle_does_not():
     assert evo[2] > 1e-6 * evo.max()
 
 
+@pytest.mark.slow
 def test_estimates_converge_to_the_true_values_on_the_figure_eight():
     true = nh.PlatformParams(
         mass=np.array([13.0, 7.0, 11.0]),
@@ -283,6 +290,7 @@ def test_estimates_converge_to_the_true_values_on_the_figure_eight():
     assert np.linalg.norm(res.e[:, -1], axis=-1).max() < 1e-6
 
 
+@pytest.mark.slow
 def test_estimates_never_leave_the_projection_box(rng):
     # a violent start (the paper's circle from rest: ~900 N m) with fast adaptation drives the
     # estimates into the projection layer; over the run they never leave the guaranteed box.

@@ -23,6 +23,7 @@ def run(plant, model, dt, t_final=2.0):
     return nh.simulate(plant, ctrl, REF, Q0, V0, t_final=t_final, dt=dt, fast=False)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("model", "d"), [("physical", 0.0), ("physical", 0.3), ("paper", 0.4)])
 def test_exact_model_gives_exponential_velocity_error(model, d):
     plant = nh.Platform(nh.PlatformParams(**PARAMS, com_offset=d), model=model)
@@ -60,6 +61,7 @@ def test_model_mismatch_breaks_the_exponential():
     assert np.abs(err - predicted).max() > 1e-3
 
 
+@pytest.mark.slow
 def test_paper_circle_reproduction_converges():
     # Section 5 with the working defaults of NOTES.md: m = 10, I = 5, rho = 2, R = 0.5,
     # d = 0, V_r = (2.5, 1), q(0) = (-1, -1, 0), V(0) = 0, k1 = k2 = 2; k4 = 10 is ours.

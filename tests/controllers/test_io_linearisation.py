@@ -89,6 +89,7 @@ def test_command_rate_is_the_derivative_along_the_motion(d):
     np.testing.assert_allclose(V_c_dot, fd, atol=1e-7)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("ref", "horizon"), [(CIRCLE, 10.0), (EIGHT, 20.0)], ids=["circle", "figure-eight"]
 )
@@ -112,6 +113,7 @@ def test_converges_kinematic_and_torque_loop(ref, horizon):
         assert e[:, -1].max() < 2e-4, e[:, -1].max()
 
 
+@pytest.mark.slow
 def test_output_error_bound_under_robust_damping_on_a_perturbed_plant():
     # e_y' = -k e_y + T(theta) V~ exactly, and |T V~|^2 = v~^2 + b^2 w~^2 <= c 2W with
     # c = max(1/mu_1, b^2/mu_2) and the plant's mu. With the comparison-lemma envelope

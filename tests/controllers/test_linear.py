@@ -180,6 +180,7 @@ def test_lqr_kinematic_loop_converges_on_the_paper_circle():
     assert np.linalg.norm(res.e[:, -1], axis=-1).max() < 1e-6
 
 
+@pytest.mark.slow
 def test_scheduled_lqr_converges_on_the_figure_eight():
     q0 = FIG8.sample(0.0).q_r + np.array([[0.2, -0.1, 0.1], [-0.2, 0.2, -0.2], [0.1, 0.1, 0.3]])
     res = nh.simulate(
@@ -211,6 +212,7 @@ def hinf_grid():
     return plant, HInfTracking(plant, schedule=FIG8_SCHEDULE)
 
 
+@pytest.mark.slow
 def test_hinf_designs_stabilise_on_the_grid_and_match_python_control(hinf_grid):
     _, ctrl = hinf_grid
     assert ctrl.gamma.shape == (3, 3)
@@ -266,6 +268,7 @@ def test_hinf_l2_gain_is_below_gamma():
             assert ratio == pytest.approx(S[0], rel=1e-3)  # the worst input attains the peak
 
 
+@pytest.mark.slow
 def test_hinf_torque_loop_converges_on_the_paper_circle_with_and_without_mismatch():
     # plant batch: nominal, then 30 % heavier / lighter in mass and inertia than the model
     scale = np.array([1.0, 1.3, 0.7])
@@ -280,6 +283,7 @@ def test_hinf_torque_loop_converges_on_the_paper_circle_with_and_without_mismatc
     np.testing.assert_allclose(res.V[:, -1], np.broadcast_to([2.5, 1.0], (3, 2)), atol=1e-3)
 
 
+@pytest.mark.slow
 def test_hinf_nonlinear_loop_follows_the_linear_design_for_small_errors():
     # Two formulations agreeing: the nonlinear plant (d != 0, friction) under HInfTracking and
     # the designed linear closed loop from the same small start. They differ at second order.

@@ -32,6 +32,7 @@ LAW = VelocityGain(k1=2.0, k2=2.0)
 K4 = 5.0
 
 
+@pytest.mark.slow
 def test_zero_weights_on_its_command_is_backstepping():
     # exact model, V(0) = V_c(0), W(0) = 0, kz = 0: V_tilde = 0 and W = 0 solve the loop, so the
     # run is Backstepping's up to RK4's O(dt^4) error in V_tilde, which the weights integrate
@@ -51,6 +52,7 @@ def test_zero_weights_on_its_command_is_backstepping():
     assert 10.0 < gap[1e-2] / gap[5e-3] < 22.0, gap  # 2^4 = 16: integration error
 
 
+@pytest.mark.slow
 def test_lyapunov_identity_on_the_exact_model():
     # f1 = 0, so the ideal weights are 0 and L = V~' M V~ / 2 + |W|^2 / (2 F) has
     # L' = -V~' K V~ - kz (|W| + W_M) |V~|^2 - kappa |V~| |W|^2 exactly (module docstring)
@@ -80,6 +82,7 @@ def test_lyapunov_identity_on_the_exact_model():
     assert 3.0 < gaps[0] / gaps[1] < 5.0, gaps  # second order: the trapezoid rule's error
 
 
+@pytest.mark.slow
 def test_converges_on_the_exact_model_from_rest():
     plant = nh.Platform(nh.PlatformParams())
     ctrl = NeuralCompensator(LAW, model=plant, k4=10.0)
@@ -128,6 +131,7 @@ def test_basis_is_the_gaussian_on_the_stated_grid(rng):
         np.testing.assert_allclose(S[:, i], direct, rtol=1e-13)
 
 
+@pytest.mark.slow
 def test_perturbed_plant_stays_within_the_stated_bound():
     # +-30 % mass and inertia, wheel friction the model lacks, a sinusoidal wheel disturbance
     dist = TorqueDisturbance("sinusoid", (2.0, -1.0), frequency=0.5)
@@ -273,6 +277,7 @@ def test_scenario_errors_name_the_key(controller, pattern):
         parse_scenario(data)
 
 
+@pytest.mark.slow
 def test_compare_runs_backstepping_adaptive_and_neural():
     results = compare(parse_scenario(SCENARIO), ["backstepping", "adaptive", "neural"])
     ad, nn = results["adaptive"].controller, results["neural"].controller
@@ -284,6 +289,7 @@ def test_compare_runs_backstepping_adaptive_and_neural():
     assert all(m[n]["rms_position_error"] > 0 for n in results)
 
 
+@pytest.mark.slow
 def test_cli_compare_with_the_new_controllers(tmp_path: Path):
     sc = tmp_path / "s.toml"
     sc.write_text(

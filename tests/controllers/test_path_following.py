@@ -151,6 +151,7 @@ def test_lyapunov_rate_matches_minus_k3_v_theta_e_squared():
     assert np.max(np.abs(expected)) > 0.05  # the check has something to compare
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", [LINE, CIRCLE], ids=["line", "circle"])
 def test_lateral_error_versus_arc_length_does_not_depend_on_the_speed_profile(path):
     """y(s) is the same for v = 1 and v(t) = 1 + 0.5 sin(0.8 t).
@@ -180,6 +181,7 @@ def test_lateral_error_versus_arc_length_does_not_depend_on_the_speed_profile(pa
     assert np.max(np.abs(y1 - y2)) > 1e-2
 
 
+@pytest.mark.slow
 def test_converges_with_the_torque_loop_on_the_dynamic_platform():
     plant = nh.Platform(nh.PlatformParams(wheel_radius=0.2, half_track=0.3, com_offset=0.2))
     law = PathFollowing(CIRCLE, speed=1.0, k2=1.0, k3=2.0)
@@ -253,6 +255,7 @@ def test_command_rate_is_vectorised_over_a_batch():
 
 
 # ---------------------------------------------------------------------- analysis
+@pytest.mark.slow
 def test_path_errors_agree_with_the_law_and_count_laps():
     law, res = kinematic_run(CIRCLE, q0=(1.0, -1.5, 0.2), t_final=25.0, d=0.25)
     err = path_errors(res, CIRCLE)

@@ -221,6 +221,7 @@ def test_polar_law_parks_from_a_grid_of_starts(d):
     np.testing.assert_allclose(res.H_dot, law.lyapunov_rate_closed_loop(res.e), atol=1e-9)
 
 
+@pytest.mark.slow
 def test_samson_law_parks_slowly_from_a_grid_of_starts():
     # Theory (S2)-(S3): convergence from every start, not exponential; near the goal
     # e2 ~ (2 c t)^-1/2 with c = 1.125 /(m^2 s) at the defaults, e1 = O(e2^2) and
@@ -271,6 +272,7 @@ def test_velocity_gain_law_does_not_park():
 
 
 # ---------------------------------------------------------------------- dynamic platform
+@pytest.mark.slow
 @pytest.mark.parametrize(("model", "d"), [("physical", 0.1), ("paper", 0.0)])
 def test_polar_law_parks_the_dynamic_platform_under_backstepping(model, d):
     # With the exact model, backstepping makes V - V_c decay as exp(-k4 t) (k4 = 10), so the
@@ -387,6 +389,7 @@ def test_scenario_builds_the_posture_laws():
         assert {k: getattr(sc.controller, k) for k in keys} == keys
 
 
+@pytest.mark.slow
 def test_park_scenario_parks():
     # the shipped scenario: polar law backstepped onto the dynamic platform, 24 starts, 15 s
     sc = load_scenario(Path(__file__).parents[2] / "scenarios" / "park.toml")

@@ -66,6 +66,7 @@ def test_no_steady_state_error_on_circles_and_lines(ref, horizon):
     assert e[:, -1].max() < 1e-3, e[:, -1].max()  # measured 7e-5 on the circle
 
 
+@pytest.mark.slow
 def test_figure_eight_residual_shrinks_with_the_lookahead():
     # The chord's curvature is the path's averaged over the look-ahead: a residual remains.
     # one batch: three look-ahead times (per-robot) from the same three starts
@@ -79,6 +80,7 @@ def test_figure_eight_residual_shrinks_with_the_lookahead():
     assert late[0.2] < 2e-3, late
 
 
+@pytest.mark.slow
 def test_linearised_lateral_bound_on_a_perturbed_plant():
     # On a line, to first order: y'' + (2/T) y' + (2/T^2) y = -v_r w~ and e1' = -k e1 + v~.
     # Peak-to-peak gains: the impulse response T exp(-t/T) sin(t/T) has L1 norm

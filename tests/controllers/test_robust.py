@@ -84,6 +84,7 @@ def test_rho_bounds_the_model_error_of_every_admissible_plant(rng, kind, d):
     assert d1[0] == pytest.approx(rho1[0], rel=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("ref", "horizon"), [(CIRCLE, 10.0), (EIGHT, 20.0)], ids=["circle", "figure-eight"]
 )
@@ -98,6 +99,7 @@ def test_converges_on_the_nominal_model(ref, horizon):
     assert e[:, -1].max() < 1e-4, e[:, -1].max()
 
 
+@pytest.mark.slow
 def test_velocity_error_energy_stays_under_the_comparison_lemma_envelope():
     # 30 % heavier plant, d = 0.3 (Coriolis terms present), sinusoidal disturbance at the
     # declared bound, figure eight: W(t) <= W(0) exp(-alpha t) + W_inf (1 - exp(-alpha t)).
@@ -124,6 +126,7 @@ def test_velocity_error_energy_stays_under_the_comparison_lemma_envelope():
     assert W_bs[:, late].max() > W_inf / 4
 
 
+@pytest.mark.slow
 def test_steady_state_on_the_circle_is_the_analytic_one():
     # Constant disturbance dist: at the steady state V_c' = 0 and (d = 0, no friction bound)
     # rho = (2 dbar / rho_w, 2 R dbar / rho_w), so V~ = -Bbar dist / (k4 mu_hat + kappa rho^2)

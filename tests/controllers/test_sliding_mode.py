@@ -21,6 +21,7 @@ CIRCLE = Circle(v=2.5, omega=1.0)
 EIGHT = FigureEight(amplitude=2.0, period=20.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("ref", "horizon"), [(CIRCLE, 10.0), (EIGHT, 20.0)], ids=["circle", "figure-eight"]
 )
@@ -33,6 +34,7 @@ def test_converges_on_the_nominal_model(ref, horizon):
     assert e[:, -1].max() < 1e-4, e[:, -1].max()  # measured 5e-8 (circle), 5e-6 (eight)
 
 
+@pytest.mark.slow
 def test_reaching_envelope_and_layer_bound_on_a_perturbed_plant():
     # 30 % heavier plant, d = 0.3, sinusoidal disturbance at the declared bound, figure eight
     d, phi, eta = 0.3, 0.05, 1.0
@@ -59,6 +61,7 @@ def test_reaching_envelope_and_layer_bound_on_a_perturbed_plant():
     assert np.abs(bs.V_c - bs.V)[:, late].max() > 2 * s[:, late].max()
 
 
+@pytest.mark.slow
 def test_steady_state_inside_the_layer_is_the_analytic_one():
     # Constant disturbance on the circle: V_c' = 0 at the steady state, so inside the layer
     # s = -Bbar dist / (k4 mu_hat + K / phi) with K = rho + eta mu_hat, rho = (2 dbar/rho_w, 2 R dbar/rho_w).
@@ -79,6 +82,7 @@ def test_steady_state_inside_the_layer_is_the_analytic_one():
     np.testing.assert_allclose(res.V_c[-1] - res.V[-1], predicted, rtol=2e-5)
 
 
+@pytest.mark.slow
 def test_boundary_layer_keeps_the_torque_continuous_and_none_chatters():
     # Measured on [1, 3] s (dt = 1e-2, 5e-3, 2.5e-3): with phi = 0.05 the largest torque step
     # is 0.176, 0.088, 0.044 N m (proportional to dt: the torque is continuous) and the total

@@ -206,6 +206,7 @@ def test_large_torques_show_up_as_slip():
     assert np.max(np.abs(hard.constraint_residual)) > 100 * no_slip
 
 
+@pytest.mark.slow
 def test_backstepping_tracks_the_circle_in_mujoco():
     """Backstepping(VelocityGain) on the engine: converges, and stays on the model's run."""
     plant = MujocoPlatform(PARAMS)
@@ -256,6 +257,7 @@ dt = 0.001
 """
 
 
+@pytest.mark.slow
 def test_cli_validate_writes_validation_json(tmp_path, capsys):
     path = tmp_path / "circle.toml"
     path.write_text(SCENARIO)
@@ -307,6 +309,7 @@ def test_hinge_damping_is_the_viscous_wheel_friction():
     assert abs(res.V[-1, 1]) < 1e-9
 
 
+@pytest.mark.slow
 def test_paper_model_with_a_disturbance_and_a_held_controller():
     """model="paper" (COM on the axle), a sinusoidal wheel disturbance, a 10 ms hold."""
     from nonholo.models import DisturbedPlatform, TorqueDisturbance

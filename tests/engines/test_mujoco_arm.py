@@ -210,6 +210,7 @@ def _spatial_case() -> tuple[nh.MobileManipulator, WholeBodyReference, np.ndarra
     return mm, WholeBodyReference(ref), q0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["planar", "spatial"])
 def test_closed_loop_on_the_engine_follows_the_analytic_model(case):
     """The engine converges, at first order in its timestep, to the analytic model with the
@@ -259,6 +260,7 @@ def test_closed_loop_on_the_engine_follows_the_analytic_model(case):
     assert r.ee_error[-1] < 0.01 and a.ee_error[-1] < 0.01
 
 
+@pytest.mark.slow
 def test_rendered_manipulator_frame_shows_the_arm(tmp_path, monkeypatch):
     from PIL import Image
 

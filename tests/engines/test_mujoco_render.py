@@ -38,6 +38,7 @@ def saved_run(tmp_path_factory) -> Path:
     return out / "result.npz"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(GL_ABSENT, reason="neither libEGL nor libOSMesa is installed")
 def test_render_writes_a_gif_without_ffmpeg(saved_run, tmp_path, monkeypatch):
     from PIL import Image

@@ -117,6 +117,7 @@ def test_kinematic_loop_response_equals_simulate() -> None:
     np.testing.assert_allclose(resp.outputs[3:].T, res.V, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_torque_loop_response_equals_simulate() -> None:
     plant = nh.Platform(nh.PlatformParams(com_offset=0.2), model="physical")
     ctrl = nh.controllers.Backstepping(LAW, model=plant, k4=10.0)

@@ -46,6 +46,7 @@ def test_batch_has_robot_column_in_csv_order() -> None:
     np.testing.assert_array_equal(robot2["t"].to_numpy(), res.t)
 
 
+@pytest.mark.slow
 def test_kinematic_run_has_no_torque_columns() -> None:
     res = nh.simulate(
         nh.KinematicPlatform(),

@@ -72,6 +72,7 @@ def test_decentralized_law_decouples_platform_and_arm(make_planar):
     assert res.metrics["base_final_position_error"] < 0.5 * res.metrics["base_max_position_error"]
 
 
+@pytest.mark.slow
 def test_without_compensation_the_interaction_shows(make_planar):
     mm = make_planar(2)
     ref = WholeBodyReference(
@@ -96,6 +97,7 @@ def test_without_compensation_the_interaction_shows(make_planar):
     assert err_u.min() > 10 * err_c.max()
 
 
+@pytest.mark.slow
 def test_batch_reproduces_single_runs_and_converges_from_a_grid(make_planar):
     mm = make_planar(2)
     ref = WholeBodyReference(EEWaypoints(points=[(0.6, 0.3), (1.6, -0.2)], speed=1.0))
@@ -111,6 +113,7 @@ def test_batch_reproduces_single_runs_and_converges_from_a_grid(make_planar):
     np.testing.assert_allclose(batch.q_full[5], one.q_full, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_reach_beyond_the_workspace_moves_the_base(make_planar):
     mm = make_planar(2)
     goal = (3.0, 1.0)

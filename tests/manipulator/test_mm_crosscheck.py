@@ -12,6 +12,7 @@ from nonholo.manipulator import MobileManipulator
 from nonholo.manipulator.symbolic import planar_equations
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [2, 3])
 def test_planar_dynamics_match_sympy_lagrange(make_planar, rng, n):
     mm = make_planar(n)

@@ -146,6 +146,7 @@ def test_energy_is_conserved_without_input(robot, rng, rk4):
         assert np.ptp(pe, axis=0).min() > 1e-2  # energy was exchanged with gravity
 
 
+@pytest.mark.slow
 def test_power_balance_with_input_and_friction(make_planar, make_spatial, rng, rk4):
     """E(T) - E(0) equals the integral of input power minus friction power."""
     for mm in (make_planar(3, friction=0.4), make_spatial(friction=0.4)):

@@ -60,6 +60,7 @@ def test_shipped_scenarios_build_the_right_loops():
     assert np.linalg.norm(goal - mount0) > reach.plant.arm.reach + 1.0
 
 
+@pytest.mark.slow
 def test_simulate_manipulator_writes_results_and_plots(tmp_path: Path, capsys):
     sc = tmp_path / "mm.toml"
     sc.write_text(_toml(_short("mm_reach.toml")))

@@ -35,6 +35,7 @@ def test_constant_disturbance_on_a_free_platform_is_the_analytic_acceleration() 
     np.testing.assert_array_equal(res.tau, 0.0)  # the recorded torque is the commanded one
 
 
+@pytest.mark.slow
 def test_disturbance_degrades_backstepping_and_scales_with_amplitude() -> None:
     params = nh.PlatformParams(mass=10.0, inertia=5.0, wheel_radius=0.2)
     law = nh.controllers.VelocityGain()

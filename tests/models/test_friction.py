@@ -153,6 +153,7 @@ def test_per_robot_coulomb_values_equal_single_robot_plants(rng) -> None:
         np.testing.assert_allclose(batch.friction_power(V)[i], one.friction_power(V[i]), rtol=1e-14)
 
 
+@pytest.mark.slow
 def test_controller_model_with_the_plants_coulomb_friction_cancels_it() -> None:
     # Backstepping's torque is the model's inverse dynamics, so with e = V - V_c the plant
     # obeys e' = -k4 e - Mbar^-1 (Fbar_plant - Fbar_model). A model that knows the plant's dry

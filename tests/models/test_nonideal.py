@@ -80,6 +80,7 @@ def test_per_robot_seeds_reproduce_single_disturbances_bit_for_bit() -> None:
     assert not np.allclose(batch(t_series[:, None])[:, 0], batch(t_series[:, None])[:, 1])
 
 
+@pytest.mark.slow
 def test_per_robot_disturbance_seeds_reproduce_single_closed_loop_runs() -> None:
     # the Monte Carlo contract: robot i of a batch is the run with seed[i], bit for bit
     params = nh.PlatformParams(mass=10.0, inertia=5.0, wheel_radius=0.2)
@@ -183,6 +184,7 @@ def test_per_robot_torque_limits_make_a_batch_in_the_simulator() -> None:
     np.testing.assert_array_equal(res.tau_applied[..., 1], -res.tau_applied[..., 0])
 
 
+@pytest.mark.slow
 def test_wheel_speeds_stay_within_the_limit_in_a_closed_loop_that_asks_for_more() -> None:
     # Decoupled wheels (m22 = m11 R^2: inertia = mass * half_track**2 at d = 0), so each
     # wheel's speed answers only its own motor, whose envelope stops at speed_limit. The

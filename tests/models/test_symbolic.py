@@ -135,6 +135,7 @@ METHODS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", list(METHODS))
 def test_numeric_method_matches_derivation(case: Case, method: str) -> None:
     numeric, quantity, args = METHODS[method]

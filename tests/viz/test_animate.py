@@ -298,6 +298,7 @@ def test_cli_animate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     assert err == f"nonholo animate: error: --out {under_a_file}: {npz} is not a directory\n"
 
 
+@pytest.mark.slow
 def test_paper_animate_lists_the_animation(tmp_path: Path) -> None:
     out = tmp_path / "paper"
     argv = ["paper", "--out", str(out), "--t-final", "1", "--dt", "0.01", "--animate"]
