@@ -21,7 +21,6 @@ from nonholo.cli import main
 from nonholo.exceptions import ScenarioError
 from nonholo.montecarlo import (
     MonteCarloError,
-    ProgressBar,
     build_samples,
     plan_from_text,
     read_samples,
@@ -156,6 +155,7 @@ def test_resume_after_a_partial_write_completes_without_duplicates(
     assert (out / "samples.jsonl").read_bytes() == (run10 / "samples.jsonl").read_bytes()
 
 
+@pytest.mark.slow
 def test_resume_after_killing_the_process_gives_exactly_n_unique_samples(tmp_path: Path) -> None:
     n = 200
     sc = tmp_path / "mc.toml"
@@ -256,6 +256,7 @@ amplitude = [1.0, 0.0]
 )
 
 
+@pytest.mark.slow
 def test_unstackable_and_diverging_samples_run_alone_and_pool_equals_serial(tmp_path: Path) -> None:
     text = SINGLES.encode()
     samples = build_samples(plan(3, text=text), range(3))
@@ -386,6 +387,7 @@ def test_replay_reports_a_sample_that_differs(
     assert replay(run, 2).matches
 
 
+@pytest.mark.slow
 def test_summary_percentiles_failures_worst_and_figures(tmp_path: Path) -> None:
     text = TEXT.replace(b"tolerance = 0.5", b"tolerance = 0.2")
     s = run_montecarlo(plan(12, text=text), tmp_path / "r", workers=1)
@@ -461,6 +463,7 @@ def test_bad_plans_get_one_line_errors(text: bytes, n: int, seed: int, message: 
     assert message in str(info.value) and "\n" not in str(info.value)
 
 
+@pytest.mark.slow
 def test_cli_exit_codes_and_one_line_errors(
     run10: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -531,15 +534,42 @@ def test_a_bad_dask_address_or_scheduler_file_is_refused_at_once(
     assert not (tmp_path / "out").exists()
 
 
-def test_progress_bar_reports_rate_and_eta() -> None:
-    buf = io.StringIO()  # not a TTY: log lines at most every `every` s, and the last one
-    bar = ProgressBar(10, buf, every=3600.0)
-    for k in range(1, 11):
-        bar(k)
-    text = buf.getvalue().splitlines()
-    assert len(text) == 2
-    assert text[0].startswith("nonholo montecarlo: [###...") and " 1/10 " in text[0]
-    assert " 10/10 " in text[1] and "samples/s ETA 0m00s" in text[1]
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_run_counts_its_samples_on_a_terminal_and_logs_them_elsewhere(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    from nonholo._progress import Progress
+
+    term = _Terminal()
+    run_montecarlo(
+        plan(6),
+        tmp_path / "tty",
+        workers=1,
+        figures=False,
+        make_progress=lambda n: Progress(n, "nonholo montecarlo", "samples", stream=term),
+    )
+    drawn = term.getvalue()
+    assert "nonholo montecarlo" in drawn and "6/6" in drawn and "samples/s" in drawn
+    assert drawn.endswith("\n")  # the bar closed itself at the last sample
+    plain = io.StringIO()  # not a terminal: nothing drawn, one log line at the end
+    with caplog.at_level("INFO", logger="nonholo"):
+        run_montecarlo(
+            plan(6),
+            tmp_path / "log",
+            workers=1,
+            figures=False,
+            make_progress=lambda n: Progress(
+                n, "nonholo montecarlo", "samples", stream=plain, every=3600.0
+            ),
+        )
+    assert plain.getvalue() == ""
+    logged = [r.getMessage() for r in caplog.records if "nonholo montecarlo" in r.getMessage()]
+    assert logged[-1].startswith("nonholo montecarlo: 6/6 samples, ") and "ETA 0m00s" in logged[-1]
+    assert len(logged) <= 2  # the first count and the last, with `every` an hour
 
 
 def test_shipped_example_parses() -> None:

@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from nonholo import __version__, rundir
+from nonholo._progress import Progress, close_open, closing_bars, quiet
 
 __all__ = ["main"]
 
@@ -66,9 +67,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         raise InputError(str(exc)) from None
     overrides = {} if args.fast is None else {"fast": args.fast}
+    bar = Progress(2 if args.no_plots else 3, "nonholo simulate", unit="steps")
+    bar.step("simulating")
     try:
         res = scenario.run(**overrides)
     except SimulationError as exc:
+        bar.close(completed=False)
         print(f"nonholo simulate: {exc}", file=sys.stderr)
         return 1
     except ValueError as exc:
@@ -78,9 +82,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if not args.no_plots:
         from nonholo.viz.plots import figure_png, plot_result
 
+        bar.step("plotting")
         # a result with its own plots (the mobile manipulator's) draws them
         plots = res.figures() if hasattr(res, "figures") else plot_result(res)
         figures = {f"{k}.{args.format}": figure_png(fig, args.format) for k, fig in plots.items()}
+    bar.step("writing files")
     with _staged(args, out, scenario.source) as tmp:
         res.save(tmp)
         for name, data in figures.items():
@@ -93,6 +99,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             )
             + "\n",
         )
+    bar.close()
     m = res.metrics
     if not res.batched and "ee_rms_error" in m:
         print(
@@ -146,6 +153,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     rundir.check_target(out, overwrite=args.overwrite)
+    bar = Progress(4 + (args.animate is not None), "nonholo paper", unit="stages")
     try:
         setup = PaperSetup(
             com_offset=args.com_offset,
@@ -157,12 +165,14 @@ def _cmd_paper(args: argparse.Namespace) -> int:
             t_final=args.t_final,
             dt=args.dt,
         )
-        run = run_paper(setup)
+        run = run_paper(setup, progress=bar.step)
     except SimulationError as exc:
+        bar.close(completed=False)
         print(f"nonholo paper: {exc}", file=sys.stderr)
         return 1
     except ValueError as exc:
         raise InputError(_option_message(str(exc))) from None
+    bar.step("metrics and figures")
     metrics = paper_metrics(run)
     figures = {
         f"{k}.{args.format}": figure_png(f, args.format)
@@ -173,10 +183,12 @@ def _cmd_paper(args: argparse.Namespace) -> int:
         if animation is not None:
             from nonholo.viz.animate import animate
 
+            bar.step("animation")
             try:
                 animate(run.torque, tmp / animation)
             except ValueError as exc:
                 raise InputError(f"--animate: {exc}") from None
+        bar.step("writing files")
         run.kinematic.save(tmp / "kinematic_loop")
         run.torque.save(tmp / "torque_loop")
         for name, data in figures.items():
@@ -185,6 +197,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
         atomic_write_text(
             tmp / "REPORT.md", paper_report(run, metrics, args.format, animation=animation)
         )
+    bar.close()
     ref = metrics["reference"]
     print(
         f"Section 5 circle: radius {ref['radius']:.6g} m, centre "
@@ -237,16 +250,23 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     for opt, val in (("--attraction", args.attraction), ("--converged", args.converged)):
         if val is not None and not (val > 0 and math.isfinite(val)):
             raise InputError(f"{opt} = {val!r}: must be finite and > 0")
+    bar = Progress(len(names), "nonholo compare", unit="controllers")
     try:
-        results = compare(scenario, names, progress=lambda n: log.info("running %s", n))
+        results = compare(scenario, names, progress=bar.step)
     except SimulationError as exc:
+        bar.close(completed=False)
         print(f"nonholo compare: {exc}", file=sys.stderr)
         return 1
     except ValueError as exc:
         raise InputError(str(exc)) from None
+    bar.close()
     metrics = comparison_metrics(results)
     if args.attraction is not None:
-        radii = attraction_radii(scenario, names, args.attraction, converged=args.converged)
+        bar = Progress(len(names), "nonholo compare --attraction", unit="controllers")
+        radii = attraction_radii(
+            scenario, names, args.attraction, converged=args.converged, progress=bar.step
+        )
+        bar.close()
         metrics = add_attraction(metrics, radii)
     figs = {
         f"{k}.{args.format}": figure_png(f, args.format)
@@ -370,7 +390,10 @@ def _cmd_equations(args: argparse.Namespace) -> int:
         raise InputError(
             "nonholo equations needs sympy: pip install 'nonholo[symbolic]' (from a checkout: pip install '.[symbolic]')"
         ) from None
-    print(latex_report(args.model))
+    bar = Progress(2, "nonholo equations", unit="steps")
+    text = latex_report(args.model, progress=bar.step)
+    bar.close()
+    print(text)
     return 0
 
 
@@ -379,7 +402,6 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
     from nonholo.montecarlo import (
         MonteCarloError,
         MonteCarloRunError,
-        ProgressBar,
         load_plan,
         run_montecarlo,
     )
@@ -400,11 +422,12 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
             command=args.command_line,
             workers=args.workers,
             dask=args.dask,
-            make_progress=lambda total: ProgressBar(total),
+            make_progress=lambda total: Progress(total, "nonholo montecarlo", unit="samples"),
         )
     except (ScenarioError, MonteCarloError) as exc:
         raise InputError(str(exc)) from None
     except MonteCarloRunError as exc:
+        close_open()
         print(f"nonholo montecarlo: {exc}", file=sys.stderr)
         return 1
     c = summary["counts"]
@@ -447,11 +470,15 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 1
 
 
+_QUIET_HELP = "no progress bars or notices on stderr (they are shown only on a terminal)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``nonholo`` argument parser."""
     parser = _Parser(prog="nonholo", description=__doc__.split("\n\n")[0])
     parser.add_argument("--version", action="version", version=f"nonholo {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")
+    parser.add_argument("-q", "--quiet", action="store_true", help=_QUIET_HELP)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("simulate", help="run a scenario file and write results and plots")
@@ -624,6 +651,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="replace the nonholo run already in --out (a directory with other files is refused)",
     )
     p.set_defaults(func=_cmd_replay)
+    for p in sub.choices.values():  # --quiet after the subcommand too (nonholo paper --quiet)
+        p.add_argument(
+            "-q", "--quiet", action="store_true", default=argparse.SUPPRESS, help=_QUIET_HELP
+        )
     return parser
 
 
@@ -640,7 +671,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(levelname)s %(name)s: %(message)s",
     )
     try:
-        return int(args.func(args))
+        with quiet(args.quiet), closing_bars():  # an error closes the bars before its line
+            return int(args.func(args))
     except (InputError, rundir.RunDirError) as exc:
         print(f"nonholo {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from nonholo._validation import show
 from nonholo.exceptions import SimulationError
 from nonholo.models.platform import Platform
 from nonholo.results import SimResult, _jsonable, atomic_write_bytes, atomic_write_text
@@ -332,7 +333,7 @@ def wheel_loads(engine: Any) -> np.ndarray:
 
 def _engine_plant(scenario: Scenario, engine: str, options: dict[str, Any]) -> Any:
     if engine not in ENGINES:
-        raise ValueError(f"engine = {engine!r}: must be one of {', '.join(ENGINES)}")
+        raise ValueError(f"engine = {show(engine)}: must be one of {', '.join(ENGINES)}")
     plant = scenario.plant
     if not isinstance(plant, Platform):
         raise ValueError(

@@ -20,6 +20,8 @@ from nonholo.controllers import (
     NeuralCompensator,
     VelocityGain,
 )
+from nonholo.controllers.neural import MAX_BASIS
+from nonholo.exceptions import ScenarioError
 from nonholo.models.disturbance import DisturbedPlatform, TorqueDisturbance
 from nonholo.references import Circle, FigureEight
 from nonholo.scenario import parse_scenario
@@ -30,6 +32,7 @@ LAW = VelocityGain(k1=2.0, k2=2.0)
 K4 = 5.0
 
 
+@pytest.mark.slow
 def test_zero_weights_on_its_command_is_backstepping():
     # exact model, V(0) = V_c(0), W(0) = 0, kz = 0: V_tilde = 0 and W = 0 solve the loop, so the
     # run is Backstepping's up to RK4's O(dt^4) error in V_tilde, which the weights integrate
@@ -49,6 +52,7 @@ def test_zero_weights_on_its_command_is_backstepping():
     assert 10.0 < gap[1e-2] / gap[5e-3] < 22.0, gap  # 2^4 = 16: integration error
 
 
+@pytest.mark.slow
 def test_lyapunov_identity_on_the_exact_model():
     # f1 = 0, so the ideal weights are 0 and L = V~' M V~ / 2 + |W|^2 / (2 F) has
     # L' = -V~' K V~ - kz (|W| + W_M) |V~|^2 - kappa |V~| |W|^2 exactly (module docstring)
@@ -78,6 +82,7 @@ def test_lyapunov_identity_on_the_exact_model():
     assert 3.0 < gaps[0] / gaps[1] < 5.0, gaps  # second order: the trapezoid rule's error
 
 
+@pytest.mark.slow
 def test_converges_on_the_exact_model_from_rest():
     plant = nh.Platform(nh.PlatformParams())
     ctrl = NeuralCompensator(LAW, model=plant, k4=10.0)
@@ -126,6 +131,7 @@ def test_basis_is_the_gaussian_on_the_stated_grid(rng):
         np.testing.assert_allclose(S[:, i], direct, rtol=1e-13)
 
 
+@pytest.mark.slow
 def test_perturbed_plant_stays_within_the_stated_bound():
     # +-30 % mass and inertia, wheel friction the model lacks, a sinusoidal wheel disturbance
     dist = TorqueDisturbance("sinusoid", (2.0, -1.0), frequency=0.5)
@@ -174,6 +180,30 @@ def test_bad_arguments_raise_one_clear_error(kwargs, message):
     args = {"kinematic": LAW, "model": nh.Platform(NOMINAL)} | kwargs
     with pytest.raises(ValueError, match=message):
         NeuralCompensator(**args)
+
+
+def test_a_grid_too_large_names_its_basis_and_memory():
+    # n_grid = 50 would ask for 2 * 125 000 weights per robot: refused before any array exists
+    with pytest.raises(ValueError) as err:
+        NeuralCompensator(LAW, nh.Platform(NOMINAL), n_grid=50)
+    msg = str(err.value)
+    assert msg.startswith("n_grid = 50: 125000 basis functions per row, 250000 weights per robot")
+    assert "1.91 MiB per robot" in msg  # 250 000 floats of 8 bytes
+    assert msg.endswith("n_grid must be <= 16 (4096 basis functions per row)")
+    with pytest.raises(ValueError, match=r"^n_grid = 17: 4913 basis functions per row"):
+        NeuralCompensator(LAW, nh.Platform(NOMINAL), n_grid=17)
+    largest = NeuralCompensator(LAW, nh.Platform(NOMINAL), n_grid=16)  # the bound itself
+    assert largest.n_states == 2 * 16**3 == 2 * MAX_BASIS
+    assert largest.initial_state(2).shape == (2, 8192)
+
+
+def test_a_scenario_file_with_a_grid_too_large_is_refused():
+    data = {
+        **SCENARIO,
+        "controller": {**SCENARIO["controller"], "torque": "neural", "n_grid": 50},
+    }
+    with pytest.raises(ScenarioError, match=r"n_grid = 50: 125000 basis functions per row"):
+        parse_scenario(data, "big.toml")
 
 
 def test_weights_accessor_refuses_another_controllers_run():
@@ -247,6 +277,7 @@ def test_scenario_errors_name_the_key(controller, pattern):
         parse_scenario(data)
 
 
+@pytest.mark.slow
 def test_compare_runs_backstepping_adaptive_and_neural():
     results = compare(parse_scenario(SCENARIO), ["backstepping", "adaptive", "neural"])
     ad, nn = results["adaptive"].controller, results["neural"].controller
@@ -258,6 +289,7 @@ def test_compare_runs_backstepping_adaptive_and_neural():
     assert all(m[n]["rms_position_error"] > 0 for n in results)
 
 
+@pytest.mark.slow
 def test_cli_compare_with_the_new_controllers(tmp_path: Path):
     sc = tmp_path / "s.toml"
     sc.write_text(

@@ -15,7 +15,9 @@ import json
 import numpy as np
 import pytest
 
-mujoco = pytest.importorskip("mujoco")
+from testdeps import require
+
+mujoco = require("mujoco")
 
 import nonholo as nh  # noqa: E402
 from nonholo.engines.mujoco_arm import (  # noqa: E402
@@ -208,6 +210,7 @@ def _spatial_case() -> tuple[nh.MobileManipulator, WholeBodyReference, np.ndarra
     return mm, WholeBodyReference(ref), q0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["planar", "spatial"])
 def test_closed_loop_on_the_engine_follows_the_analytic_model(case):
     """The engine converges, at first order in its timestep, to the analytic model with the
@@ -257,6 +260,7 @@ def test_closed_loop_on_the_engine_follows_the_analytic_model(case):
     assert r.ee_error[-1] < 0.01 and a.ee_error[-1] < 0.01
 
 
+@pytest.mark.slow
 def test_rendered_manipulator_frame_shows_the_arm(tmp_path, monkeypatch):
     from PIL import Image
 

@@ -13,8 +13,9 @@ from nonholo.interop.control import (
     kinematic_system,
     platform_system,
 )
+from testdeps import require
 
-ct = pytest.importorskip("control")
+ct = require("control")
 
 V_R, W_R = 2.5, 1.0
 LAW = nh.controllers.VelocityGain(k1=2.0, k2=3.0, ky=1.5)
@@ -116,6 +117,7 @@ def test_kinematic_loop_response_equals_simulate() -> None:
     np.testing.assert_allclose(resp.outputs[3:].T, res.V, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_torque_loop_response_equals_simulate() -> None:
     plant = nh.Platform(nh.PlatformParams(com_offset=0.2), model="physical")
     ctrl = nh.controllers.Backstepping(LAW, model=plant, k4=10.0)

@@ -80,6 +80,7 @@ def test_per_robot_seeds_reproduce_single_disturbances_bit_for_bit() -> None:
     assert not np.allclose(batch(t_series[:, None])[:, 0], batch(t_series[:, None])[:, 1])
 
 
+@pytest.mark.slow
 def test_per_robot_disturbance_seeds_reproduce_single_closed_loop_runs() -> None:
     # the Monte Carlo contract: robot i of a batch is the run with seed[i], bit for bit
     params = nh.PlatformParams(mass=10.0, inertia=5.0, wheel_radius=0.2)
@@ -112,7 +113,7 @@ def test_per_robot_disturbance_seeds_reproduce_single_closed_loop_runs() -> None
         ({"n_components": 2.5}, r"n_components = 2.5: must be a whole number >= 1"),
         ({"seed": -1}, r"seed = -1: a seed must be >= 0"),
         ({"seed": 1.5}, r"seed = 1.5: must be a whole number >= 0"),
-        ({"seed": True}, r"seed = True: must be a whole number"),
+        ({"seed": True}, r"seed = true: must be a whole number"),
         ({"seed": np.array([[1, 2]])}, r"seed = .*: must be a whole number >= 0 or a 1-D"),
         ({"seed": np.array([1, -2])}, r"seed = -2: a seed must be >= 0"),
         ({"seed": np.array([], dtype=int)}, r"seed = \[\]: give at least one seed"),
@@ -183,6 +184,7 @@ def test_per_robot_torque_limits_make_a_batch_in_the_simulator() -> None:
     np.testing.assert_array_equal(res.tau_applied[..., 1], -res.tau_applied[..., 0])
 
 
+@pytest.mark.slow
 def test_wheel_speeds_stay_within_the_limit_in_a_closed_loop_that_asks_for_more() -> None:
     # Decoupled wheels (m22 = m11 R^2: inertia = mass * half_track**2 at d = 0), so each
     # wheel's speed answers only its own motor, whose envelope stops at speed_limit. The

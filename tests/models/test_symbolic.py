@@ -16,7 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-sp = pytest.importorskip("sympy")
+from testdeps import require
+
+sp = require("sympy")
 
 from nonholo.models import Platform, PlatformParams  # noqa: E402
 from nonholo.models.symbolic import (  # noqa: E402
@@ -133,6 +135,7 @@ METHODS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", list(METHODS))
 def test_numeric_method_matches_derivation(case: Case, method: str) -> None:
     numeric, quantity, args = METHODS[method]

@@ -14,6 +14,8 @@ from typing import ClassVar
 
 import numpy as np
 
+from nonholo._validation import show
+
 __all__ = ["RefSample", "Reference", "flat_output_velocity", "offset_point", "sample_for"]
 
 
@@ -105,8 +107,8 @@ class Reference(ABC):
         if np.any(bad):
             t_bad = float(t.ravel()[np.flatnonzero(bad.ravel())[0]])
             raise ValueError(
-                f"t = {t_bad!r}: outside the reference's time range [0, duration = "
-                f"{self.duration!r}] s"
+                f"t = {show(t_bad)}: outside the reference's time range [0, duration = "
+                f"{show(self.duration)}] s"
             )
         return t
 
