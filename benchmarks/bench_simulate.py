@@ -39,7 +39,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 import nonholo as nh
-from nonholo._fast import PARALLEL_MIN_WORK
+from nonholo.kernels.compose import PARALLEL_MIN_WORK
 from nonholo.controllers import Backstepping, VelocityGain
 from nonholo.references import Circle
 

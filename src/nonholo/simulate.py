@@ -36,6 +36,7 @@ from scipy.integrate import solve_ivp
 from nonholo._validation import check_vector, positive_number
 from nonholo.controllers.base import KinematicController, TorqueController
 from nonholo.exceptions import SimulationError
+from nonholo.kernels.builder import NotCompilable, compiled_method
 from nonholo.models.kinematic import KinematicPlatform
 from nonholo.models.platform import Platform
 from nonholo.references.base import Reference, RefSample, sample_for
@@ -62,6 +63,28 @@ class _DynamicLoop:
     def control(self, t: float, x: np.ndarray, ref: RefSample) -> np.ndarray:
         out = self.controller.output(t, x[:, :3], x[:, 3:5], x[:, 5:], ref)
         return _pack(x.shape[0], self.nu, [out.tau, out.V_c, out.z_dot])
+
+    def compiled_parts(self) -> tuple[Any, Any]:
+        """``(make_rate, make_control)`` for :func:`nonholo.kernels.compose.compose`."""
+        rate = compiled_method(self.plant, "compile_rate", "kinematics", "forward_dynamics")
+        applied = compiled_method(self.plant, "compile_applied_torque", "applied_torque")
+        output = compiled_method(self.controller, "compile_output", "output")
+        if rate is None or applied is None:
+            raise NotCompilable(f"plant {type(self.plant).__name__} has no compiled form")
+        if output is None:
+            raise NotCompilable(
+                f"controller {type(self.controller).__name__} has no compiled form"
+            )
+
+        def make_control(b: Any) -> Any:
+            emit = output(b)
+            if emit is None:
+                raise NotCompilable(
+                    f"controller {_describe(self.controller)} has a part with no compiled form"
+                )
+            return emit
+
+        return rate, make_control
 
     def rate(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         q, V = x[:, :3], x[:, 3:5]
@@ -105,8 +128,35 @@ class _KinematicLoop:
         V_c = self.controller.command(t, x, ref, self.plant.com_offset)
         return np.broadcast_to(V_c, (x.shape[0], 2))
 
+    def compiled_parts(self) -> tuple[Any, Any]:
+        """``(make_rate, make_control)`` for :func:`nonholo.kernels.compose.compose`."""
+        rate = compiled_method(self.plant, "compile_rate", "kinematics")
+        command = compiled_method(self.controller, "compile_command", "command")
+        if rate is None:
+            raise NotCompilable(f"plant {type(self.plant).__name__} has no compiled form")
+        if command is None:
+            raise NotCompilable(
+                f"controller {type(self.controller).__name__} has no compiled form"
+            )
+        d = self.plant.com_offset
+
+        def make_control(b: Any) -> Any:
+            return command(b, d)
+
+        return rate, make_control
+
     def rate(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         return self.plant.kinematics(x, u)
+
+
+def _describe(obj: Any) -> str:
+    """``Backstepping(VelocityGain, model=Platform)``-style name of a composite component."""
+    parts = [
+        type(getattr(obj, f.name)).__name__
+        for f in dataclasses.fields(obj)
+        if dataclasses.is_dataclass(getattr(obj, f.name)) or hasattr(getattr(obj, f.name), "output")
+    ] if dataclasses.is_dataclass(obj) else []
+    return f"{type(obj).__name__}({', '.join(parts)})" if parts else type(obj).__name__
 
 
 # ---------------------------------------------------------------------- validation
@@ -487,15 +537,18 @@ def simulate(
             )
         info["kernel"] = "numpy"
     elif method == "rk4" and fast is not False:
-        from nonholo import _fast
-
-        arrays = _fast.try_simulate(
-            loop, reference, x0, dt, n_steps, hold, out_idx, required=bool(fast)
-        )
-        info["kernel"] = "numba" if arrays is not None else "numpy"
+        compiled, why = _compiled_run(loop, reference, x0, dt, n_steps, hold, out_idx)
+        if compiled is None:
+            if fast:
+                raise ValueError(f"fast = True: {why}")
+            info["kernel"] = "numpy"
+            info["kernel_reason"] = why
+        else:
+            *arrays, info["threads"] = compiled
+            info["kernel"] = "compiled"
     elif fast:
         raise ValueError(
-            f"fast = True: the numba kernel supports method 'rk4' only, not {method!r}"
+            f"fast = True: the compiled core supports method 'rk4' only, not {method!r}"
         )
     if arrays is None:
         # Overflow and NaN are caught by the finiteness checks and reported as SimulationError
@@ -551,6 +604,66 @@ def simulate(
 
 
 # ---------------------------------------------------------------------- integrators
+def _reference_table(
+    reference: Reference, com_offset: Any, dt: float, n_steps: int, n: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The reference on the half-step grid for the compiled loop: ``(table, index)``.
+
+    ``table[o, r]`` is the block (x_r, y_r, th_r, cos th_r, sin th_r, v_r, w_r, dv_r, dw_r) at
+    half step r for the o-th distinct tracked-point offset, with the values
+    ``sample_for(reference, t, offset)`` gives the numpy path; ``index[i]`` is robot i's offset.
+    """
+    t = _half_step_times(n_steps, dt, reference.duration)
+    if np.ndim(com_offset) == 0:
+        uniq, idx = np.atleast_1d(float(com_offset)), np.zeros(n, dtype=np.int64)
+    else:
+        uniq, inv = np.unique(np.asarray(com_offset, dtype=float), return_inverse=True)
+        idx = np.broadcast_to(inv.ravel(), (n,)).astype(np.int64)
+    table = np.empty((uniq.size, t.size, 9))
+    for o, offset in enumerate(uniq):
+        s = sample_for(reference, t, float(offset))
+        q_r = np.broadcast_to(np.asarray(s.q_r, dtype=float), (t.size, 3))
+        table[o, :, :3] = q_r
+        table[o, :, 3] = np.cos(q_r[:, 2])
+        table[o, :, 4] = np.sin(q_r[:, 2])
+        table[o, :, 5:7] = np.broadcast_to(np.asarray(s.V_r, dtype=float), (t.size, 2))
+        table[o, :, 7:9] = np.broadcast_to(np.asarray(s.dV_r, dtype=float), (t.size, 2))
+    return table, idx
+
+
+def _compiled_run(
+    loop: _DynamicLoop | _KinematicLoop,
+    reference: Reference,
+    x0: np.ndarray,
+    dt: float,
+    n_steps: int,
+    hold: int | None,
+    out_idx: np.ndarray,
+) -> tuple[tuple[np.ndarray, np.ndarray, int] | None, str]:
+    """``simulate._rk4`` in the compiled core; ``(None, why)`` when a part has no compiled form."""
+    from nonholo.kernels import compose, jit
+
+    try:
+        make_rate, make_control = loop.compiled_parts()
+    except NotCompilable as exc:
+        return None, str(exc)
+    if not jit.numba_available():
+        return None, "numba cannot be imported (a broken install: pip install --force-reinstall numba)"
+    n = x0.shape[0]
+    plant_nx = loop.nx - loop.nz
+    zdot_row = 4 if isinstance(loop, _DynamicLoop) else 2
+    try:
+        composed = compose.compose(
+            n, plant_nx, loop.nz, loop.nu, zdot_row, make_rate, make_control, hold is None
+        )
+    except NotCompilable as exc:
+        return None, str(exc)
+    table, idx = _reference_table(reference, loop.plant.com_offset, dt, n_steps, n)
+    out = np.ascontiguousarray(out_idx, dtype=np.int64)
+    X, U, threads = composed.run(x0, table, idx, dt, n_steps, hold or 0, out)
+    return (X, U, threads), ""
+
+
 def _rk4(
     loop: _DynamicLoop | _KinematicLoop,
     ref: RefSample,

@@ -27,6 +27,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from nonholo.kernels.jit import kernel
+from nonholo.kernels.mathlib import sincos
+
 __all__ = ["error_rate", "lyapunov", "lyapunov_rate", "tracking_error", "wrap_angle"]
 
 
@@ -157,3 +160,30 @@ def lyapunov_rate(e: np.ndarray, e_dot: np.ndarray, ky: float | np.ndarray = 1.0
         + e[..., 1] * e_dot[..., 1]
         + e_dot[..., 2] * np.sin(e[..., 2]) / ky
     )  # Eq. (16)
+
+
+# ---------------------------------------------------------------------- compiled forms
+# Reference block rows (nonholo.kernels.builder.REF_*): x_r, y_r, th_r, cos th_r, sin th_r,
+# v_r, w_r, dv_r, dw_r.
+@kernel
+def position_error_kernel(W, j, q, ref, shift):
+    """``_position_error`` and ``_heading_error_cos_sin`` of robot j, Eq. (12).
+
+    Returns ``(e1, e2, cos th, sin th, cos e3, sin e3)``; ``shift`` is the error point minus
+    the tracked point's offset (m).
+    """
+    c, s = sincos(W[q + 2, j])
+    c_r, s_r = W[ref + 3, j], W[ref + 4, j]
+    dx = W[ref, j] - W[q, j] + shift * (c_r - c)
+    dy = W[ref + 1, j] - W[q + 1, j] + shift * (s_r - s)
+    return c * dx + s * dy, -s * dx + c * dy, c, s, c_r * c + s_r * s, s_r * c - c_r * s
+
+
+@kernel
+def error_rate_kernel(e1, e2, c3, s3, v, w, v_r, w_r, dl):
+    """``_error_rate`` of one robot: Eq. (13) generalised to the error point ``dl``."""
+    return (
+        v_r * c3 - dl * w_r * s3 + w * e2 - v,  # Eq. (13), row 1
+        v_r * s3 + dl * w_r * c3 - w * e1 - dl * w,  # Eq. (13), row 2
+        w_r - w,  # Eq. (13), row 3
+    )

@@ -25,6 +25,7 @@ References
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +37,8 @@ from nonholo.controllers.base import (
     TorqueOutput,
     check_parts,
 )
+from nonholo.kernels.builder import Builder, compiled_method, copy2
+from nonholo.kernels.jit import kernel
 from nonholo.models.platform import Platform
 from nonholo.references.base import RefSample
 
@@ -82,3 +85,32 @@ class Backstepping(TorqueController):
         k4 = np.asarray(self.k4)[..., None]
         tau = self.model.inverse_dynamics(q, V, V_c_dot + k4 * (V_c - V))
         return TorqueOutput(tau, V_c, np.zeros((*tau.shape[:-1], 0)))
+
+    def compile_output(self, b: Builder) -> Callable[[str, int, int, int], None] | None:
+        """Compiled twin of :meth:`output`: ``emit(t, x, ref, out)`` writes ``tau, V_c``.
+
+        None when the velocity law or the model has no compiled form (the numpy path runs).
+        """
+        rate = compiled_method(self.kinematic, "compile_command_rate", "command_rate")
+        inverse = compiled_method(self.model, "compile_inverse_dynamics", "inverse_dynamics")
+        if rate is None or inverse is None:
+            return None
+        emit_rate = rate(b, self.model.com_offset)
+        emit_inverse = inverse(b)
+        k4 = b.params(self.k4)
+        s = b.scratch(4)  # V_c, then V_c_dot overwritten by the commanded acceleration
+
+        def emit(t: str, x: int, ref: int, out: int) -> None:
+            emit_rate(t, x, x + 3, ref, s)
+            b.call(_acceleration, x + 3, s, k4)
+            emit_inverse(x, x + 3, s + 2, out)
+            b.call(copy2, s, out + 2)
+
+        return emit
+
+
+@kernel
+def _acceleration(W, j, V, s, k4):
+    """``V_c_dot + k4 (V_c - V)`` into rows ``s + 2, s + 3`` (V_c at ``s``, V_c_dot at ``s + 2``)."""
+    W[s + 2, j] = W[s + 2, j] + W[k4, j] * (W[s, j] - W[V, j])
+    W[s + 3, j] = W[s + 3, j] + W[k4, j] * (W[s + 1, j] - W[V + 1, j])

@@ -36,6 +36,7 @@ References
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -43,13 +44,17 @@ import numpy as np
 
 from nonholo._validation import set_positive_params
 from nonholo.controllers.base import KinematicController
+from nonholo.kernels.builder import Builder
+from nonholo.kernels.jit import kernel
 from nonholo.references.base import RefSample
 from nonholo.tracking import (
     _error_rate,
     _heading_error_cos_sin,
     _position_error,
+    error_rate_kernel,
     lyapunov,
     lyapunov_rate,
+    position_error_kernel,
     tracking_error,
 )
 
@@ -145,6 +150,36 @@ class VelocityGain(KinematicController):
         w_c_dot = wd_r + self.ky * (e2d * v_r + e2 * vd_r) + self.k2 * (vd_r * s3 + v_r * c3 * e3d)
         return np.stack([v_c, w_c], axis=-1), np.stack([v_c_dot, w_c_dot], axis=-1)
 
+    # ------------------------------------------------------------------ compiled form
+    def pack(self, b: Builder, com_offset: float | np.ndarray) -> int:
+        """Pack ``k1, k2, ky``, the error point ``dl`` and ``shift = dl - com_offset``."""
+        dl = self.point_offset(com_offset)
+        shift = np.asarray(dl) - np.asarray(com_offset)
+        return b.params(self.k1, self.k2, self.ky, dl, shift)
+
+    def compile_command(
+        self, b: Builder, com_offset: float | np.ndarray
+    ) -> Callable[[str, int, int, int], None]:
+        """Compiled twin of :meth:`command`: ``emit(t, q, ref, out)`` writes ``V_c`` (2 rows)."""
+        p = self.pack(b, com_offset)
+
+        def emit(t: str, q: int, ref: int, out: int) -> None:
+            b.call(_command, q, ref, p, out)
+
+        return emit
+
+    def compile_command_rate(
+        self, b: Builder, com_offset: float | np.ndarray
+    ) -> Callable[[str, int, int, int, int], None]:
+        """Compiled twin of :meth:`command_rate`: ``emit(t, q, V, ref, out)`` writes
+        ``(v_c, w_c, v_c_dot, w_c_dot)`` (4 rows)."""
+        p = self.pack(b, com_offset)
+
+        def emit(t: str, q: int, V: int, ref: int, out: int) -> None:
+            b.call(_command_rate, q, V, ref, p, out)
+
+        return emit
+
     def lyapunov(self, e: np.ndarray) -> np.ndarray:
         """``H(e)``, Eq. (15) (with ``1 - cos e3`` divided by ``ky``), shape (...,)."""
         return lyapunov(e, self.ky)
@@ -157,3 +192,27 @@ class VelocityGain(KinematicController):
         """``H'`` of the closed kinematic loop, Eq. (18): ``-k1 e1^2 - (k2/ky) v_r sin^2 e3``."""
         e = np.asarray(e, dtype=float)
         return -self.k1 * e[..., 0] ** 2 - self.k2 / self.ky * V_r[..., 0] * np.sin(e[..., 2]) ** 2
+
+
+# ---------------------------------------------------------------------- compiled form
+# Rows of VelocityGain.pack: k1, k2, ky, dl, shift.
+@kernel
+def _command(W, j, q, ref, p, out):
+    """``command`` of robot j, Eq. (14)."""
+    e1, e2, _, _, c3, s3 = position_error_kernel(W, j, q, ref, W[p + 4, j])
+    v_r, w_r = W[ref + 5, j], W[ref + 6, j]
+    W[out, j] = W[p, j] * e1 + v_r * c3  # Eq. (14)
+    W[out + 1, j] = w_r + W[p + 2, j] * e2 * v_r + W[p + 1, j] * v_r * s3  # Eq. (14)
+
+
+@kernel
+def _command_rate(W, j, q, V, ref, p, out):
+    """``command_rate`` of robot j: Eq. (14) and its derivative along Eq. (13)."""
+    e1, e2, _, _, c3, s3 = position_error_kernel(W, j, q, ref, W[p + 4, j])
+    k1, k2, ky, dl = W[p, j], W[p + 1, j], W[p + 2, j], W[p + 3, j]
+    v_r, w_r, vd_r, wd_r = W[ref + 5, j], W[ref + 6, j], W[ref + 7, j], W[ref + 8, j]
+    e1d, e2d, e3d = error_rate_kernel(e1, e2, c3, s3, W[V, j], W[V + 1, j], v_r, w_r, dl)
+    W[out, j] = k1 * e1 + v_r * c3  # Eq. (14)
+    W[out + 1, j] = w_r + ky * e2 * v_r + k2 * v_r * s3  # Eq. (14)
+    W[out + 2, j] = k1 * e1d + vd_r * c3 - v_r * s3 * e3d
+    W[out + 3, j] = wd_r + ky * (e2d * v_r + e2 * vd_r) + k2 * (vd_r * s3 + v_r * c3 * e3d)

@@ -10,13 +10,16 @@ Parameters
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from nonholo._validation import as_param
+from nonholo.kernels.builder import Builder
+from nonholo.kernels.jit import kernel
 from nonholo.models._arrays import matrix
-from nonholo.models.platform import _kinematics
+from nonholo.models.platform import _kinematics, kinematics_kernel
 
 __all__ = ["KinematicPlatform"]
 
@@ -55,3 +58,21 @@ class KinematicPlatform:
         q = np.asarray(q, dtype=float)
         V = np.asarray(V, dtype=float)
         return _kinematics(q[..., 2], V[..., 0], V[..., 1], self.com_offset)
+
+    def compile_rate(self, b: Builder) -> Callable[[str, int, int, int], None]:
+        """Compiled twin of :meth:`kinematics`: ``emit(t, x, u, out)``, 3 rows at ``out``."""
+        p = b.params(self.com_offset)
+
+        def emit(t: str, x: int, u: int, out: int) -> None:
+            del t
+            b.call(_rate, x, u, p, out)
+
+        return emit
+
+
+@kernel
+def _rate(W, j, x, u, p, out):
+    """``q_dot = S(q) V_c`` of one robot, Eq. (6)."""
+    W[out, j], W[out + 1, j], W[out + 2, j] = kinematics_kernel(
+        W[x + 2, j], W[u, j], W[u + 1, j], W[p, j]
+    )

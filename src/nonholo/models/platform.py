@@ -51,11 +51,16 @@ References
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
+from nonholo.kernels.builder import Builder
+from nonholo.kernels.jit import kernel
+from nonholo.kernels.mathlib import sincos
 from nonholo.models._arrays import matrix, vector
 from nonholo.models.params import PlatformParams
 
@@ -429,10 +434,139 @@ class Platform:
         """Distance from the axle midpoint to the tracked point (m)."""
         return self.params.com_offset
 
+    # ------------------------------------------------------------------ compiled form
+    def pack(self, b: Builder) -> int:
+        """Pack the reduced-model coefficients into per-robot rows (layout: ``_P_*``)."""
+        p = self.params
+        m11, m22 = self._reduced_inertia()
+        kf = 2.0 * p.friction / p.wheel_radius**2  # _friction_terms
+        md = p.mass * p.com_offset if self.model == "physical" else 0.0 * p.mass  # _bias
+        rho, R = p.wheel_radius, p.half_track
+        return b.params(
+            p.com_offset, 1.0 / rho, R / rho, 1.0 / m11, 1.0 / m22, kf, kf * R**2, md,
+            m11, m22, 0.5 * rho, 1.0 / R, p.coulomb, p.coulomb_width, rho, R,
+        )  # fmt: skip
+
+    def compile_rate(self, b: Builder) -> Callable[[str, int, int, int], None]:
+        """Compiled twin of ``kinematics`` + ``forward_dynamics(applied_torque(...))``.
+
+        Returns ``emit(t, x, u, out)``: the rate of ``(q, V)`` (5 rows at ``out``) from the
+        state at ``x`` and the commanded torque at ``u``.
+        """
+        applied = self.compile_applied_torque(b)
+        p = self.pack(b)
+        rate = _rate_coulomb if np.any(self.params.coulomb) else _rate_viscous
+        tau = b.scratch(2) if applied is not None else -1
+
+        def emit(t: str, x: int, u: int, out: int) -> None:
+            if applied is None:
+                b.call(rate, x, u, p, out)
+            else:
+                applied(t, x, u, tau)
+                b.call(rate, x, tau, p, out)
+
+        return emit
+
+    def compile_applied_torque(self, b: Builder) -> Callable[[str, int, int, int], None] | None:
+        """Compiled twin of :meth:`applied_torque`: None, the commanded torque reaches the wheels.
+
+        A plant with torque terms returns ``emit(t, x, u, out)`` writing the 2 applied torques.
+        """
+        del b
+        return None
+
+    def compile_inverse_dynamics(self, b: Builder) -> Callable[[int, int, int, int], None]:
+        """Compiled twin of :meth:`inverse_dynamics`: ``emit(q, V, V_dot, out)`` (2 rows)."""
+        p = self.pack(b)
+        inverse = _inverse_coulomb if np.any(self.params.coulomb) else _inverse_viscous
+
+        def emit(q: int, V: int, V_dot: int, out: int) -> None:
+            del q  # as inverse_dynamics: invariant under planar motion
+            b.call(inverse, V, V_dot, p, out)
+
+        return emit
+
 
 def _kinematics(th: np.ndarray, v: np.ndarray, w: np.ndarray, d: float | np.ndarray) -> np.ndarray:
     c, s = np.cos(th), np.sin(th)
     return vector([v * c - d * w * s, v * s + d * w * c, w + 0 * th])
+
+
+# ---------------------------------------------------------------------- compiled forms
+# Rows of Platform.pack, relative to its first row. Reciprocals, because a product is many
+# times cheaper than a quotient in the robot loop and differs by at most an ulp.
+_P_D, _P_INV_RHO, _P_R_RHO, _P_INV_M11, _P_INV_M22, _P_KF, _P_KR2, _P_MD = range(8)
+_P_M11, _P_M22, _P_HALF, _P_INV_R, _P_C, _P_WC, _P_RHO, _P_R = range(8, 16)
+
+
+@kernel
+def kinematics_kernel(th, v, w, d):
+    """``_kinematics`` of one robot: ``q_dot = S(q) V``, Eq. (6)."""
+    c, s = sincos(th)
+    return v * c - d * w * s, v * s + d * w * c, w
+
+
+@kernel
+def _bias_viscous(W, j, V, p):
+    """``_bias`` (``Cbar V + Fbar``, Eq. (8)) with viscous friction only."""
+    v, w, md = W[V, j], W[V + 1, j], W[p + _P_MD, j]
+    return W[p + _P_KF, j] * v - md * w * w, W[p + _P_KR2, j] * w + md * v * w
+
+
+@kernel
+def _bias_coulomb(W, j, V, p):
+    """``_bias`` with the smoothed Coulomb wheel friction of ``_friction_terms``."""
+    v, w, md = W[V, j], W[V + 1, j], W[p + _P_MD, j]
+    rho, R, c, wc = W[p + _P_RHO, j], W[p + _P_R, j], W[p + _P_C, j], W[p + _P_WC, j]
+    c1 = c * math.tanh(((v + R * w) / rho) / wc)
+    c2 = c * math.tanh(((v - R * w) / rho) / wc)
+    b1 = W[p + _P_KF, j] * v + (c1 + c2) / rho
+    b2 = W[p + _P_KR2, j] * w + R * (c1 - c2) / rho
+    return b1 - md * w * w, b2 + md * v * w
+
+
+@kernel
+def _forward(W, j, x, tau, p, out, b1, b2):
+    """Kinematics, Eq. (6), and ``forward_dynamics``, Eq. (9), given the bias terms."""
+    v, w = W[x + 3, j], W[x + 4, j]
+    W[out, j], W[out + 1, j], W[out + 2, j] = kinematics_kernel(W[x + 2, j], v, w, W[p + _P_D, j])
+    u1 = (W[tau, j] + W[tau + 1, j]) * W[p + _P_INV_RHO, j]  # Bbar tau, Eq. (8)
+    u2 = (W[tau, j] - W[tau + 1, j]) * W[p + _P_R_RHO, j]
+    W[out + 3, j] = (u1 - b1) * W[p + _P_INV_M11, j]  # Eq. (9)
+    W[out + 4, j] = (u2 - b2) * W[p + _P_INV_M22, j]
+
+
+@kernel
+def _rate_viscous(W, j, x, tau, p, out):
+    b1, b2 = _bias_viscous(W, j, x + 3, p)
+    _forward(W, j, x, tau, p, out, b1, b2)
+
+
+@kernel
+def _rate_coulomb(W, j, x, tau, p, out):
+    b1, b2 = _bias_coulomb(W, j, x + 3, p)
+    _forward(W, j, x, tau, p, out, b1, b2)
+
+
+@kernel
+def _inverse(W, j, V_dot, p, out, b1, b2):
+    """``inverse_dynamics`` given the bias terms."""
+    u1 = W[p + _P_M11, j] * W[V_dot, j] + b1
+    u2 = (W[p + _P_M22, j] * W[V_dot + 1, j] + b2) * W[p + _P_INV_R, j]
+    half = W[p + _P_HALF, j]
+    W[out, j], W[out + 1, j] = half * (u1 + u2), half * (u1 - u2)
+
+
+@kernel
+def _inverse_viscous(W, j, V, V_dot, p, out):
+    b1, b2 = _bias_viscous(W, j, V, p)
+    _inverse(W, j, V_dot, p, out, b1, b2)
+
+
+@kernel
+def _inverse_coulomb(W, j, V, V_dot, p, out):
+    b1, b2 = _bias_coulomb(W, j, V, p)
+    _inverse(W, j, V_dot, p, out, b1, b2)
 
 
 def constraint_force(plant: Platform, q: np.ndarray, V: np.ndarray, tau: np.ndarray) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""The numba kernels reproduce simulate's numpy RK4 path, and refuse what they do not support."""
+"""The compiled core reproduces simulate's numpy RK4 path, and says when it cannot run."""
 
 from __future__ import annotations
 
@@ -8,14 +8,12 @@ import numpy as np
 import pytest
 
 import nonholo as nh
-from nonholo import _fast
 from nonholo.controllers import Backstepping, ConstantTorque, ConstantVelocity, VelocityGain
+from nonholo.kernels import compose, jit, mathlib
 from nonholo.references import Circle, FigureEight
 
-numba = pytest.importorskip("numba")
-
-# Not bit-identical: the kernels take their own sine and cosine (within an ulp of libm's),
-# e3's from the angle-difference identity, and products with reciprocals for quotients.
+# Not bit-identical: the compiled forms take their own sine and cosine (within an ulp of
+# libm's), e3's from the angle-difference identity, and products with reciprocals for quotients.
 RTOL, ATOL = 1e-10, 1e-12
 CIRCLE = Circle(v=2.5, omega=1.0)
 PAPER = nh.PlatformParams(mass=10.0, inertia=5.0, wheel_radius=2.0, half_track=0.5)
@@ -24,7 +22,7 @@ PAPER = nh.PlatformParams(mass=10.0, inertia=5.0, wheel_radius=2.0, half_track=0
 def _both(plant, ctrl, ref=CIRCLE, q0=(-1.0, -1.0, 0.0), **kw):
     fast = nh.simulate(plant, ctrl, ref, q0, fast=True, **kw)
     slow = nh.simulate(plant, ctrl, ref, q0, fast=False, **kw)
-    assert fast.info["kernel"] == "numba"
+    assert fast.info["kernel"] == "compiled"
     assert slow.info["kernel"] == "numpy"
     return fast, slow
 
@@ -53,8 +51,8 @@ def test_dynamic_loop_matches_numpy(model: str, d: float) -> None:
     _assert_same(*_both(plant, _backstepping(plant), t_final=1.0, dt=1e-3))
 
 
-def test_mismatched_controller_model_matches_numpy() -> None:
-    plant = nh.Platform(PAPER.replace(com_offset=0.3, friction=0.1))
+def test_coulomb_friction_and_mismatched_model_match_numpy() -> None:
+    plant = nh.Platform(PAPER.replace(com_offset=0.3, friction=0.1, coulomb=0.4))
     model = nh.Platform(
         nh.PlatformParams(
             mass=12.0, inertia=4.0, com_offset=0.25, wheel_radius=1.8, half_track=0.55, friction=0.0
@@ -68,9 +66,13 @@ def test_tracked_error_point_with_changing_reference_speed_matches_numpy() -> No
     # A figure eight has dV_r != 0, which exercises every term of the command rate.
     plant = nh.Platform(PAPER.replace(com_offset=0.3))
     law = VelocityGain(k1=3.0, k2=1.5, ky=2.0, error_point="tracked")
-    ref = FigureEight()
     fast, slow = _both(
-        plant, _backstepping(plant, law=law), ref=ref, q0=(0.5, -0.5, 2.0), t_final=2.0, dt=1e-2
+        plant,
+        _backstepping(plant, law=law),
+        ref=FigureEight(),
+        q0=(0.5, -0.5, 2.0),
+        t_final=2.0,
+        dt=1e-2,
     )
     _assert_same(fast, slow)
 
@@ -85,22 +87,16 @@ def test_zero_order_hold_matches_numpy(period: float) -> None:
     # the recorded command is piecewise constant over each hold period
     hold = round(period / 1e-3)
     full = nh.simulate(
-        plant,
-        _backstepping(plant),
-        CIRCLE,
-        (-1.0, -1.0, 0.0),
-        t_final=1.0,
-        dt=1e-3,
-        control_period=period,
-        fast=True,
-    )
+        plant, _backstepping(plant), CIRCLE, (-1.0, -1.0, 0.0), t_final=1.0, dt=1e-3,
+        control_period=period, fast=True,
+    )  # fmt: skip
     assert np.all(np.diff(full.tau[:hold], axis=0) == 0)
     assert np.any(full.tau[hold] != full.tau[hold - 1])
 
 
-def test_batch_with_per_robot_parameters_matches_numpy() -> None:
+@pytest.mark.parametrize("n", [16, 200])  # chunks of 8, and of 64 with a partial last chunk
+def test_batch_with_per_robot_parameters_matches_numpy(n: int) -> None:
     rng = np.random.default_rng(7)
-    n = 16  # 16 robots x 1000 steps: above PARALLEL_MIN_WORK, so the threaded kernel runs
     params = PAPER.replace(
         mass=rng.uniform(8.0, 12.0, n),
         com_offset=rng.choice([0.0, 0.2, 0.3], n),  # repeated offsets share a reference
@@ -111,13 +107,13 @@ def test_batch_with_per_robot_parameters_matches_numpy() -> None:
     ctrl = _backstepping(plant, law=law, model=nh.Platform(PAPER), k4=rng.uniform(5.0, 15.0, n))
     q0 = np.array([-1.0, -1.0, 0.0]) + rng.normal(0.0, 0.5, (n, 3))
     V0 = rng.normal(0.0, 0.5, (n, 2))
-    fast, slow = _both(plant, ctrl, q0=q0, V0=V0, t_final=1.0, dt=1e-3, output_every=10)
-    assert fast.q.shape == (n, 101, 3)
+    fast, slow = _both(plant, ctrl, q0=q0, V0=V0, t_final=0.5, dt=1e-3, output_every=10)
+    assert fast.q.shape == (n, 51, 3)
     _assert_same(fast, slow)
 
 
 @pytest.mark.parametrize("loop", ["dynamic", "kinematic"])
-def test_threaded_and_serial_kernels_agree_bitwise(
+def test_a_robot_gives_the_same_bits_alone_in_a_batch_and_on_any_thread_count(
     loop: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     rng = np.random.default_rng(3)
@@ -126,31 +122,29 @@ def test_threaded_and_serial_kernels_agree_bitwise(
         ctrl = _backstepping(plant)
     else:
         plant, ctrl = nh.KinematicPlatform(com_offset=0.3), VelocityGain()
-    # With two threads the nine robots are chunks of 5 and 4, serially one chunk of 9: a
-    # robot's arithmetic must not depend on its place (vector lane or remainder loop).
-    q0 = rng.normal(0.0, 1.0, (9, 3))
+    # 150 robots: chunks of 64, 64 and 22 (the last padded); robot 0 alone runs scalar. Its
+    # arithmetic must not depend on its place (vector lane, padding) or on the threads.
+    q0 = rng.normal(0.0, 1.0, (150, 3))
     runs = []
-    for threshold in (0, 10**18):  # threaded kernel (given > 1 thread), then the serial one
-        monkeypatch.setattr(_fast, "PARALLEL_MIN_WORK", threshold)
-        runs.append(nh.simulate(plant, ctrl, CIRCLE, q0, t_final=0.5, dt=1e-3, fast=True))
+    for threads in (1, 2):  # forced: a machine with one core still runs two threads here
+        monkeypatch.setattr(compose, "_threads", lambda n=threads: n)
+        monkeypatch.setattr(compose, "PARALLEL_MIN_WORK", 0)
+        runs.append(nh.simulate(plant, ctrl, CIRCLE, q0, t_final=0.2, dt=1e-3, fast=True))
+    alone = nh.simulate(plant, ctrl, CIRCLE, q0[0], t_final=0.2, dt=1e-3, fast=True)
+    assert runs[1].info["threads"] == 2 and runs[0].info["threads"] == 1
     np.testing.assert_array_equal(runs[0].q, runs[1].q)
     np.testing.assert_array_equal(runs[0].V_c, runs[1].V_c)
+    np.testing.assert_array_equal(runs[0].q[0], alone.q)
 
 
 def test_overflow_is_reported_as_simulation_error_not_a_crash() -> None:
-    # v w overflows in the Coriolis term: the kernel must carry inf/nan out, not raise.
+    # v w overflows in the Coriolis term: the loop must carry inf/nan out, not raise.
     plant = nh.Platform(PAPER.replace(com_offset=0.3))
     with pytest.raises(nh.SimulationError, match="non-finite"):
         nh.simulate(
-            plant,
-            _backstepping(plant),
-            CIRCLE,
-            (0.0, 0.0, 0.0),
-            V0=(1e200, 1e200),
-            t_final=0.1,
-            dt=1e-3,
-            fast=True,
-        )
+            plant, _backstepping(plant), CIRCLE, (0.0, 0.0, 0.0), V0=(1e200, 1e200),
+            t_final=0.1, dt=1e-3, fast=True,
+        )  # fmt: skip
 
 
 # ---------------------------------------------------------------------- kinematic loop
@@ -167,39 +161,39 @@ def test_kinematic_loop_matches_numpy(error_point: str) -> None:
 
 # ---------------------------------------------------------------------- pieces and scope
 def test_sincos_is_within_an_ulp_of_libm_and_nan_for_nan_and_inf() -> None:
-    # The kernels' own sine and cosine (vectorisable, unlike libm's): the reduction is exact up
-    # to SINCOS_MAX and beyond it, so the error stays at the polynomial's (an ulp of 1).
-    _fast._compile()
+    # The compiled forms' own sine and cosine (vectorisable, unlike libm's): the reduction is
+    # exact up to SINCOS_MAX and libm's beyond, so the error stays at the polynomial's.
+    jit.ensure_compiled()
     rng = np.random.default_rng(5)
     quarter_turns = np.arange(-8, 9) * (math.pi / 2)
     angles = np.concatenate(
         [
             rng.uniform(-4.0, 4.0, 2000),
             rng.uniform(-1e3, 1e3, 2000),
-            rng.uniform(-1.5e6, 1.5e6, 2000),  # past SINCOS_MAX: room for a step's turn
+            rng.uniform(-1.5e6, 1.5e6, 2000),
+            rng.uniform(1e6, 1e9, 200),  # libm's
             quarter_turns,
             np.nextafter(quarter_turns, 10.0),
             quarter_turns + math.pi / 4,  # where the reduced argument is largest
             [0.0, -0.0, 1e-300, -1e-12],
         ]
     )
-    got = np.array([_fast._sincos(a) for a in angles])
+    got = np.array([mathlib.sincos(a) for a in angles])
     np.testing.assert_allclose(got[:, 0], np.cos(angles), rtol=0, atol=2.3e-16)
     np.testing.assert_allclose(got[:, 1], np.sin(angles), rtol=0, atol=2.3e-16)
     for a in (math.nan, math.inf, -math.inf):
-        assert all(math.isnan(v) for v in _fast._sincos(a))
+        assert all(math.isnan(v) for v in mathlib.sincos(a))
 
 
 @pytest.mark.parametrize("loop", ["dynamic", "kinematic"])
-def test_headings_beyond_the_fast_sine_range_match_numpy(loop: str) -> None:
-    # One robot starts 2e6 rad round: its chunk takes libm's sine and cosine, the other
-    # robots' chunk the kernels' own. Its heading carries 2.3e-10 rad of rounding (an ulp),
-    # which numpy's wrapped e3 passes on and the kernels' identity does not: the two agree
-    # to a few of those.
-    n = _fast.CHUNK + 3
+def test_headings_beyond_the_polynomial_range_match_numpy(loop: str) -> None:
+    # One robot starts 2e6 rad round: its sine and cosine are libm's, the other robots' the
+    # polynomial's. Its heading carries 2.3e-10 rad of rounding (an ulp), which numpy's wrapped
+    # e3 passes on and the compiled identity does not: the two agree to a few of those.
+    n = compose.CHUNK + 3
     q0 = np.array([-1.0, -1.0, 0.0]) + np.random.default_rng(9).normal(0.0, 0.3, (n, 3))
     q0[1, 2] += 2e6
-    assert abs(q0[1, 2]) > _fast.SINCOS_MAX
+    assert abs(q0[1, 2]) > mathlib.SINCOS_MAX
     if loop == "dynamic":
         plant = nh.Platform(PAPER.replace(com_offset=0.3))
         ctrl = _backstepping(plant)
@@ -210,10 +204,9 @@ def test_headings_beyond_the_fast_sine_range_match_numpy(loop: str) -> None:
 
 
 @pytest.mark.parametrize(
-    "case",
-    ["constant torque", "constant velocity law", "subclassed law", "kinematic constant"],
+    "case", ["constant torque", "constant velocity law", "subclassed law", "kinematic constant"]
 )
-def test_unsupported_combination_with_fast_true_raises(case: str) -> None:
+def test_a_part_without_a_compiled_form_runs_numpy_and_says_so(case: str) -> None:
     plant = nh.Platform(PAPER)
     if case == "constant torque":
         ctrl = ConstantTorque((1.0, 0.5))
@@ -221,34 +214,41 @@ def test_unsupported_combination_with_fast_true_raises(case: str) -> None:
         ctrl = Backstepping(ConstantVelocity((1.0, 0.0)), model=plant)
     elif case == "subclassed law":
 
-        class Tuned(VelocityGain):
-            pass
+        class Tuned(VelocityGain):  # overrides the numpy form only: its compiled form is not it
+            def command_rate(self, t, q, V, ref, com_offset):
+                return super().command_rate(t, q, V, ref, com_offset)
 
         ctrl = Backstepping(Tuned(), model=plant)
     else:
         plant, ctrl = nh.KinematicPlatform(), ConstantVelocity((1.0, 0.0))
-    with pytest.raises(ValueError, match=r"^fast = True: .*numba kernel supports"):
+    with pytest.raises(ValueError, match=r"^fast = True: .*no compiled form"):
         nh.simulate(plant, ctrl, CIRCLE, (0.0, 0.0, 0.0), t_final=0.1, dt=1e-2, fast=True)
     res = nh.simulate(plant, ctrl, CIRCLE, (0.0, 0.0, 0.0), t_final=0.1, dt=1e-2)
     assert res.info["kernel"] == "numpy"
+    assert "no compiled form" in res.info["kernel_reason"]
+
+
+def test_a_subclass_that_changes_nothing_keeps_the_compiled_form() -> None:
+    class Renamed(VelocityGain):
+        pass
+
+    plant = nh.Platform(PAPER)
+    res = nh.simulate(
+        plant, Backstepping(Renamed(), model=plant), CIRCLE, (0.0, 0.0, 0.0), t_final=0.1, dt=1e-2
+    )
+    assert res.info["kernel"] == "compiled"
 
 
 def test_fast_true_with_adaptive_method_raises() -> None:
     plant = nh.Platform(PAPER)
     with pytest.raises(ValueError, match=r"^fast = True: .*'rk4' only"):
         nh.simulate(
-            plant,
-            _backstepping(plant),
-            CIRCLE,
-            (0.0, 0.0, 0.0),
-            t_final=0.1,
-            dt=1e-2,
-            method="dop853",
-            fast=True,
-        )
+            plant, _backstepping(plant), CIRCLE, (0.0, 0.0, 0.0), t_final=0.1, dt=1e-2,
+            method="dop853", fast=True,
+        )  # fmt: skip
 
 
-def test_default_uses_the_kernel_when_supported() -> None:
+def test_default_uses_the_compiled_core() -> None:
     plant = nh.Platform(PAPER)
     res = nh.simulate(plant, _backstepping(plant), CIRCLE, (0.0, 0.0, 0.0), t_final=0.1, dt=1e-2)
-    assert res.info["kernel"] == "numba"
+    assert res.info["kernel"] == "compiled"

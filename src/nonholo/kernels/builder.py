@@ -1,0 +1,118 @@
+"""What a component hands the composer: per-robot parameter rows, scratch rows, calls.
+
+The compiled loop keeps a chunk of robots in one table ``W`` of shape (rows, robots): robot j's
+quantities are the column ``W[:, j]`` (state, stage state, controller output, reference,
+parameters, scratch), so that a loop over the chunk's robots reads every quantity with unit
+stride and LLVM vectorises it. A component's compiled form is a :func:`~nonholo.kernels.kernel`
+function ``f(W, j, row, row, ...)`` that reads and writes robot j's rows; the row numbers are
+constants of the generated loop.
+
+A component takes part through a ``compile_*`` method that receives a :class:`Builder`, packs
+its fields with :meth:`Builder.params` (once) and returns an *emitter*: a Python function that,
+called with the rows of its inputs and outputs at one RK4 stage, writes that stage's calls with
+:meth:`Builder.call`. Nothing in the composer knows what a component computes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from nonholo.kernels.jit import _OPTIONS, kernel
+
+__all__ = ["Builder", "NotCompilable", "compiled_method", "copy2"]
+
+#: Rows of the reference block at one time: position, heading, its cosine and sine, V_r, dV_r.
+REF_X, REF_Y, REF_TH, REF_COS, REF_SIN, REF_V, REF_W, REF_DV, REF_DW = range(9)
+REF_ROWS = 9
+
+
+class NotCompilable(Exception):
+    """A component of the loop has no compiled form; the message says which (numpy path runs)."""
+
+
+class Builder:
+    """Collects the rows and calls of one closed loop's compiled form.
+
+    Parameters
+    ----------
+    n : int
+        Robots in the batch: per-robot parameters are packed as columns of length n.
+    first_row : int
+        The first row of ``W`` free for parameters and scratch (the composer's fixed blocks
+        come first).
+    """
+
+    def __init__(self, n: int, first_row: int) -> None:
+        self.n = n
+        self.next_row = first_row
+        self.param_rows: list[tuple[int, np.ndarray]] = []
+        self.functions: dict[Callable[..., Any], str] = {}
+        self.lines: list[str] = []
+
+    def params(self, *values: Any) -> int:
+        """Pack per-robot parameters (floats or length-n arrays) into rows; returns the first."""
+        first = self.next_row
+        for value in values:
+            col = np.broadcast_to(np.asarray(value, dtype=float), (self.n,))
+            self.param_rows.append((self.next_row, col))
+            self.next_row += 1
+        return first
+
+    def scratch(self, k: int) -> int:
+        """Reserve ``k`` rows of working space for one robot; returns the first."""
+        first = self.next_row
+        self.next_row += k
+        return first
+
+    def call(self, fn: Callable[..., Any], *args: int | str) -> None:
+        """Emit ``fn(W, j, *args)`` for robot j.
+
+        Ints and :class:`~nonholo.kernels.compose.Row` are rows; strings name the loop's
+        variables (``t``).
+        """
+        if fn.__module__ not in _OPTIONS or fn.__name__ not in _OPTIONS[fn.__module__]:
+            raise TypeError(f"{fn.__module__}.{fn.__name__} is not marked with @kernel")
+        alias = self.functions.setdefault(fn, f"_f{len(self.functions)}")
+        self.lines.append(f"{alias}(W, j, {', '.join(str(a) for a in args)})")
+
+    def take(self) -> list[str]:
+        """The lines emitted since the last take."""
+        lines, self.lines = self.lines, []
+        return lines
+
+    def param_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(rows, table)``: each packed parameter's row of W, and the (n, n_params) values."""
+        rows = np.array([row for row, _ in self.param_rows], dtype=np.int64)
+        table = np.empty((self.n, len(self.param_rows)))
+        for i, (_, col) in enumerate(self.param_rows):
+            table[:, i] = col
+        return rows, table
+
+
+def compiled_method(obj: Any, compiled_name: str, *numpy_names: str) -> Any:
+    """``obj.<compiled_name>`` if it is the compiled twin of every ``obj.<numpy_name>``, else None.
+
+    A subclass that overrides a numpy form without its compiled form (a user's own controller
+    or plant term) would otherwise run an inherited, wrong, compiled form: the compiled method
+    counts only if the class that defines each numpy method defines it too.
+    """
+    owner = _owner(type(obj), compiled_name)
+    if owner is None or any(_owner(type(obj), name) is not owner for name in numpy_names):
+        return None
+    return getattr(obj, compiled_name)
+
+
+@kernel
+def copy2(W, j, src, dst):
+    """Copy two rows of robot j."""
+    W[dst, j], W[dst + 1, j] = W[src, j], W[src + 1, j]
+
+
+def _owner(cls: type, name: str) -> type | None:
+    for klass in cls.__mro__:
+        if name in vars(klass):
+            return klass
+    return None

@@ -1,0 +1,501 @@
+"""The one composer: a closed loop's compiled RK4 generated from its components' compiled forms.
+
+:func:`compose` asks the plant and the controller for their emitters (through the
+:class:`~nonholo.kernels.builder.Builder`), writes the loop as Python source into a module file
+under ``cache_dir()/generated`` named by the hash of that source and of nonholo's sources,
+imports it and returns its entry points. The loop is ``simulate._rk4`` (the numpy reference),
+for a chunk of robots at a time:
+
+* state ``x = (plant state, controller state z)``; the controller's output ``u`` holds the
+  plant input first and ``z_dot`` at ``zdot_row``;
+* the controller at every stage (``every_stage``) or held over ``hold`` steps (zero-order hold);
+* the reference sampled once in numpy on the half-step grid (it does not depend on the state),
+  one table per distinct tracked-point offset, so references need no compiled form;
+* the records written only at the requested steps.
+
+Numba's cache then keeps the compiled loop on disk: a second process with the same combination
+imports the generated module and loads its machine code instead of compiling.
+
+Robots are split into chunks of at most :data:`CHUNK`, a chunk is one task (the time loop
+inside) of a pool of Python threads: the compiled chunk function releases the GIL, so the
+threads run in parallel without numba's ``parallel=True``, whose compilation would cost about
+as much again as the loop's own. A robot's result does not depend on the thread count or on its
+place in a chunk (no fast-math: ``fastmath=False`` in :func:`~nonholo.kernels.kernel`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import sys
+import tempfile
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+from nonholo.kernels import jit
+from nonholo.kernels.builder import REF_ROWS, Builder
+
+__all__ = ["CHUNK", "Composed", "compose", "evaluator"]
+
+#: Most robots a chunk holds: a chunk's table stays in the L1/L2 cache and its loop over robots
+#: is the one LLVM vectorises.
+CHUNK = 64
+
+
+def _threads() -> int:
+    """Threads a batch may use: numba's count (``NUMBA_NUM_THREADS``, default the cores)."""
+    return int(jit.ensure_compiled().get_num_threads())
+
+
+def chunk_width(n: int) -> int:
+    """The compiled width of a chunk for a batch of n robots: 1, 8 or :data:`CHUNK`.
+
+    The width is a constant of the generated code (so that LLVM knows every row of the table
+    is disjoint from every other and vectorises the loops over robots), and a chunk's unused
+    columns are computed too: one robot runs scalar, a small batch in chunks of 8.
+    """
+    return 1 if n == 1 else 8 if n < 2 * CHUNK else CHUNK
+
+
+#: Below this many robot-steps (a few ms), the serial loop: threads would not pay off.
+PARALLEL_MIN_WORK = 10_000
+
+_LOADED: dict[str, ModuleType] = {}
+
+Emitter = Callable[..., None]
+
+
+@dataclass(frozen=True)
+class Composed:
+    """A generated closed loop and the packed parameters of one batch."""
+
+    module: ModuleType
+    prow: np.ndarray
+    P: np.ndarray
+    nx: int
+    nu: int
+    key: str
+    width: int
+
+    def run(
+        self,
+        x0: np.ndarray,
+        ref_tab: np.ndarray,
+        ref_idx: np.ndarray,
+        dt: float,
+        n_steps: int,
+        hold: int,
+        out_idx: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, int]:
+        """Integrate; returns the records ``X`` (N, T, nx), ``U`` (N, T, nu) and the threads."""
+        n = x0.shape[0]
+        threads = _threads()
+        X = np.empty((n, out_idx.size, self.nx))
+        U = np.empty((n, out_idx.size, self.nu))
+        width = self.width
+        chunks = range(-(-n // width))
+        if len(chunks) < 2 or n * n_steps < PARALLEL_MIN_WORK:
+            threads = 1
+        threads = min(threads, len(chunks))
+        x0 = np.ascontiguousarray(x0, dtype=float)
+        args = (x0, self.P, self.prow, ref_tab, ref_idx, float(dt), np.int64(n_steps))
+        args += (np.int64(hold), out_idx, X, U)
+
+        def one(c: int) -> None:
+            self.module.chunk(np.int64(c), *args)
+
+        if threads == 1:
+            for c in chunks:
+                one(c)
+        else:  # the chunk function releases the GIL: threads run it in parallel
+            with ThreadPoolExecutor(threads) as pool:
+                list(pool.map(one, chunks))
+        return X, U, threads
+
+
+def _block(lines: list[str], indent: int) -> str:
+    pad = " " * indent
+    return "".join(f"{pad}{line}\n" for line in lines) if lines else f"{pad}pass\n"
+
+
+class Row:
+    """A row of ``W`` given at run time: ``name + offset`` in the generated source.
+
+    Emitters compute their inputs' and outputs' rows by adding to the rows they are given
+    (``x + 3`` is V); in a stage function those are the function's arguments.
+    """
+
+    def __init__(self, name: str, offset: int = 0) -> None:
+        self.name, self.offset = name, offset
+
+    def __add__(self, k: int) -> Row:
+        return Row(self.name, self.offset + int(k))
+
+    def __str__(self) -> str:
+        return f"{self.name} + {self.offset}" if self.offset else self.name
+
+
+def _function(name: str, args: str, lines: list[str], rows: int, width: int) -> str:
+    """A compiled loop over a chunk's robots around the per-robot ``lines``.
+
+    It takes the chunk's table flat and views it with a constant shape
+    (:mod:`nonholo.kernels._intrinsics`): LLVM then knows each row's address and that the rows
+    do not overlap, which it must know to vectorise.
+    """
+    return (
+        f"@numba.njit(**_JIT)\ndef {name}(Wf, {args}):\n"
+        f"    W = numba.carray(data_pointer(Wf), ({rows}, {width}))\n"
+        f"    for j in range({width}):\n{_block(lines, 8)}\n\n"
+    )
+
+
+def compose(
+    n: int,
+    plant_nx: int,
+    nz: int,
+    nu: int,
+    zdot_row: int,
+    make_rate: Callable[[Builder], Emitter],
+    make_control: Callable[[Builder], Emitter],
+    every_stage: bool,
+    width: int | None = None,
+) -> Composed:
+    """Generate, compile (or load from the cache) and return the closed loop of a combination.
+
+    Parameters
+    ----------
+    n : int
+        Robots.
+    plant_nx, nz, nu : int
+        Plant state, controller state and controller output widths.
+    zdot_row : int
+        Where ``z_dot`` starts in the controller output.
+    make_rate : callable
+        ``make_rate(builder)`` packs the plant and returns ``emit(t, x, u, out)``, which writes
+        the plant state's rate (``plant_nx`` rows at ``out``) from the state at ``x`` and the
+        input at ``u``.
+    make_control : callable
+        ``make_control(builder)`` packs the controller and returns ``emit(t, x, ref, out)``,
+        which writes its ``nu`` outputs at ``out`` from the state at ``x`` and the reference
+        block at ``ref``.
+    every_stage : bool
+        Evaluate the controller at every RK4 stage, or (False) hold it over ``hold`` steps.
+    width : int, optional
+        Robots per chunk; default :func:`chunk_width` of n.
+
+    Notes
+    -----
+    Two generated functions hold the components, each inlining them once: ``stage_cr`` (the
+    controller, then the plant's rate) and, for a held controller, ``stage_r`` (the rate
+    alone); each loops over the chunk's robots, which LLVM vectorises. ``chunk`` is the RK4
+    around them, calling one of them per stage: four calls a step, whatever the components.
+    """
+    width = chunk_width(n) if width is None else int(width)
+    nx = plant_nx + nz
+    RX, RY, RK1, RS, RK, RU = 0, nx, 2 * nx, 3 * nx, 4 * nx, 5 * nx
+    # Every stage evaluates its components at the same rows (constants of the generated
+    # functions, so that LLVM sees the rows are disjoint and vectorises): the stage state in
+    # RY, the reference in RR, the controller output in RUS, the rate in RK. Held, RUS is the
+    # held output RU itself; evaluated at every stage, RUS is a block of its own and the first
+    # stage's output is copied to RU, which is recorded.
+    RUS = RU if not every_stage else RU + nu
+    RR = RUS + nu if every_stage else RU + nu
+    b = Builder(n, RR + REF_ROWS)
+    emit_rate = make_rate(b)
+    emit_control = make_control(b)
+    b.take()
+    zdot = [f"W[{RK + plant_nx + a}, j] = W[{RUS + zdot_row + a}, j]" for a in range(nz)]
+    emit_control("t", RY, RR, RUS)
+    control_lines = b.take()
+    emit_rate("t", RY, RUS, RK)
+    rate_lines = b.take() + zdot
+    rows = b.next_row
+    functions = _function("stage_cr", "t", control_lines + rate_lines, rows, width)
+    if not every_stage:
+        functions += _function("stage_r", "t", rate_lines, rows, width)
+
+    def stage(s: int, control: bool) -> list[str]:
+        """RK4 stage s (1..4) for the chunk's robots."""
+        t = ("t", "t + h2", "t + h2", "t + dt")[s - 1]
+        lines = []
+        if s == 1:
+            lines += [f"for j in range({width}):"]
+            lines += [f"    W[{RY + a}, j] = W[{RX + a}, j]" for a in range(nx)]
+        if s != 3:  # stage 3 reads stage 2's reference, at the same time
+            lines.append(f"load_reference(W, m, ref_tab, ref_idx, lo, r + {(0, 1, 1, 2)[s - 1]})")
+        if every_stage or (control and s == 1):
+            lines.append(f"stage_cr(Wf, {t})")
+        else:
+            lines.append(f"stage_r(Wf, {t})")
+        update = []
+        if every_stage and s == 1:
+            update += [f"W[{RU + a}, j] = W[{RUS + a}, j]" for a in range(nu)]
+        for a in range(nx):
+            if s == 1:
+                update.append(f"W[{RK1 + a}, j] = W[{RK + a}, j]")
+            elif s == 2:
+                update.append(f"W[{RS + a}, j] = W[{RK + a}, j]")
+            elif s == 3:
+                update.append(f"W[{RS + a}, j] = W[{RS + a}, j] + W[{RK + a}, j]")
+            if s < 3:
+                update.append(f"W[{RY + a}, j] = W[{RX + a}, j] + h2 * W[{RK + a}, j]")
+            elif s == 3:
+                update.append(f"W[{RY + a}, j] = W[{RX + a}, j] + dt * W[{RK + a}, j]")
+            else:  # simulate._rk4: x + h6 * (k1 + 2 (k2 + k3) + k4)
+                update.append(
+                    f"W[{RX + a}, j] = W[{RX + a}, j] + h6 * "
+                    f"(W[{RK1 + a}, j] + 2.0 * W[{RS + a}, j] + W[{RK + a}, j])"
+                )
+        return [*lines, f"for j in range({width}):", *("    " + line for line in update)]
+
+    step_control = [line for s in (1, 2, 3, 4) for line in stage(s, True)]
+    if every_stage:
+        steps = _block(step_control, 8)
+    else:  # the controller at the held steps only
+        step_held = [line for s in (1, 2, 3, 4) for line in stage(s, False)]
+        steps = (
+            "        if k % hold == 0:\n"
+            + _block(step_control, 12)
+            + "        else:\n"
+            + _block(step_held, 12)
+        )
+    # the law at the final time (its rate, into RK, is not used)
+    final_control = [f"for j in range({width}):"]
+    final_control += [f"    W[{RY + a}, j] = W[{RX + a}, j]" for a in range(nx)]
+    final_control += [
+        "load_reference(W, m, ref_tab, ref_idx, lo, 2 * n_steps)",
+        "stage_cr(Wf, t_end)",
+        f"for j in range({width}):",
+    ]
+    final_control += [f"    W[{RU + a}, j] = W[{RUS + a}, j]" for a in range(nu)]
+    prow, P = b.param_table()
+    source = _TEMPLATE.format(
+        imports=_imports(b),
+        functions=functions,
+        rows=rows,
+        nx=nx,
+        nu=nu,
+        RX=RX,
+        RU=RU,
+        RR=RR,
+        ref_rows=REF_ROWS,
+        width=width,
+        every_stage=every_stage,
+        steps=steps,
+        final_control=_block(final_control, 8),
+    )
+    module, key = _load(source)
+    return Composed(module, prow, np.ascontiguousarray(P), nx, nu, key, width)
+
+
+def evaluator(
+    n: int, n_in: int, n_out: int, make: Callable[[Builder], Emitter]
+) -> Callable[..., np.ndarray]:
+    """A compiled one-shot call of a component's emitter, for the generic form tests.
+
+    ``make(builder)`` returns ``emit(t, x, ref, out)`` (the reference block is passed whether
+    or not the component reads it). The returned function takes ``(t, X (n, n_in),
+    REF (n, 9))`` and returns the (n, n_out) outputs of robot by robot calls.
+    """
+    RR = n_in
+    ROUT = RR + REF_ROWS
+    b = Builder(n, ROUT + n_out)
+    emit = make(b)
+    b.take()
+    emit("t", Row("x"), Row("ref"), Row("out"))
+    functions = _function("component", "t, x, ref, out", b.take(), b.next_row, n)
+    prow, P = b.param_table()
+    source = _EVAL_TEMPLATE.format(
+        imports=_imports(b),
+        functions=functions,
+        rows=b.next_row,
+        n_in=n_in,
+        n_out=n_out,
+        RR=RR,
+        ROUT=ROUT,
+        ref_rows=REF_ROWS,
+    )
+    module, _ = _load(source)
+
+    def run(t: float, X: np.ndarray, REF: np.ndarray) -> np.ndarray:
+        result = np.empty((n, n_out))
+        module.evaluate(
+            float(t),
+            np.ascontiguousarray(X, dtype=float),
+            np.ascontiguousarray(REF, dtype=float),
+            np.ascontiguousarray(P),
+            prow,
+            result,
+        )
+        return result
+
+    return run
+
+
+def _imports(b: Builder) -> str:
+    """The generated module's globals: the dispatcher of every kernel it calls."""
+    return "".join(
+        f"{alias} = _resolve({fn.__module__!r}, {fn.__name__!r})\n"
+        for fn, alias in b.functions.items()
+    )
+
+
+def _resolve(module: str, name: str) -> Any:
+    """The dispatcher of a marked function (what a generated module's globals are)."""
+    __import__(module)
+    return jit.dispatcher(getattr(sys.modules[module], name))
+
+
+def _load(source: str, prefix: str = "loop") -> tuple[ModuleType, str]:
+    """Write ``source`` to the cache (atomically), import it; ``(module, key)``."""
+    jit.ensure_compiled()
+    key = hashlib.sha256((source + jit._source_key()).encode()).hexdigest()[:20]
+    if key in _LOADED:
+        return _LOADED[key], key
+    folder = jit.cache_dir() / "generated"
+    path = folder / f"{prefix}_{key}.py"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        if not path.exists():
+            fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+            with os.fdopen(fd, "w") as f:
+                f.write(source)
+            os.replace(tmp, path)
+    except OSError:  # an unwritable cache: a private copy, compiled in this process only
+        path = Path(tempfile.mkdtemp()) / f"{prefix}_{key}.py"
+        path.write_text(source)
+    name = f"nonholo_generated_{key}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    _LOADED[key] = module
+    return module, key
+
+
+def _load(source: str, prefix: str = "loop") -> tuple[ModuleType, str]:
+    """Write ``source`` to the cache (atomically), import it; ``(module, key)``."""
+    jit.ensure_compiled()
+    key = hashlib.sha256((source + jit._source_key()).encode()).hexdigest()[:20]
+    if key in _LOADED:
+        return _LOADED[key], key
+    folder = jit.cache_dir() / "generated"
+    path = folder / f"{prefix}_{key}.py"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        if not path.exists():
+            fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+            with os.fdopen(fd, "w") as f:
+                f.write(source)
+            os.replace(tmp, path)
+    except OSError:  # an unwritable cache: a private copy, compiled in this process only
+        path = Path(tempfile.mkdtemp()) / f"{prefix}_{key}.py"
+        path.write_text(source)
+    name = f"nonholo_generated_{key}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    _LOADED[key] = module
+    return module, key
+
+
+_HEADER = """\
+# Generated by nonholo.kernels.compose: a closed loop composed of components' compiled forms.
+# Do not edit: the file name is the hash of this source; nonholo regenerates it as needed.
+import numba
+import numpy as np
+
+from nonholo.kernels._intrinsics import data_pointer
+from nonholo.kernels.compose import _resolve
+
+{imports}
+_JIT = dict(cache=True, error_model="numpy", fastmath=False)
+
+
+{functions}"""
+
+_TEMPLATE = (
+    _HEADER
+    + '''@numba.njit(**_JIT)
+def load_reference(W, m, ref_tab, ref_idx, lo, r):
+    """The reference block at half step r of each robot's tracked-point offset."""
+    if ref_tab.shape[0] == 1:  # one offset: the same block for every robot
+        for a in range({ref_rows}):
+            value = ref_tab[0, r, a]
+            for j in range({width}):
+                W[{RR} + a, j] = value
+    else:
+        for a in range({ref_rows}):
+            for j in range({width}):
+                W[{RR} + a, j] = ref_tab[ref_idx[lo + min(j, m - 1)], r, a]
+
+
+@numba.njit(nogil=True, **_JIT)
+def chunk(c, x_init, P, prow, ref_tab, ref_idx, dt, n_steps, hold, out_idx, X, U):
+    lo = c * {width}
+    m = min({width}, x_init.shape[0] - lo)
+    Wf = np.zeros({rows} * {width})
+    W = numba.carray(data_pointer(Wf), ({rows}, {width}))
+    # unused columns repeat the chunk's last robot, so that they stay finite (never recorded)
+    for j in range({width}):
+        i = lo + min(j, m - 1)
+        for a in range({nx}):
+            W[{RX} + a, j] = x_init[i, a]
+        for a in range(prow.size):
+            W[prow[a], j] = P[i, a]
+    h2 = dt / 2
+    h6 = dt / 6
+    slot = 0
+    for k in range(n_steps):
+        t = k * dt
+        if out_idx[slot] == k:
+            for a in range({nx}):
+                for j in range(m):
+                    X[lo + j, slot, a] = W[{RX} + a, j]
+        r = 2 * k
+{steps}        if out_idx[slot] == k:
+            for a in range({nu}):
+                for j in range(m):
+                    U[lo + j, slot, a] = W[{RU} + a, j]
+            slot += 1
+    if {every_stage} or n_steps % hold == 0:  # the law at the final time, as simulate._rk4
+        t_end = n_steps * dt
+{final_control}    for a in range({nx}):
+        for j in range(m):
+            X[lo + j, slot, a] = W[{RX} + a, j]
+    for a in range({nu}):
+        for j in range(m):
+            U[lo + j, slot, a] = W[{RU} + a, j]
+'''
+)
+
+_EVAL_TEMPLATE = (
+    _HEADER
+    + """@numba.njit(**_JIT)
+def evaluate(t, X_in, REF, P, prow, out):
+    m = X_in.shape[0]
+    Wf = np.zeros({rows} * m)
+    W = Wf.reshape(({rows}, m))
+    for j in range(m):
+        for a in range({n_in}):
+            W[a, j] = X_in[j, a]
+        for a in range({ref_rows}):
+            W[{RR} + a, j] = REF[j, a]
+        for a in range(prow.size):
+            W[prow[a], j] = P[j, a]
+    component(Wf, t, 0, {RR}, {ROUT})
+    for j in range(m):
+        for a in range({n_out}):
+            out[j, a] = W[{ROUT} + a, j]
+"""
+)

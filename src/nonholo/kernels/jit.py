@@ -1,0 +1,162 @@
+"""Compiled forms of components: marking, lazy compilation and the on-disk cache.
+
+A component's compiled form is a module-level function marked with :func:`kernel`, written in
+the subset of Python that numba compiles. It stays a plain Python function until the first
+compiled run asks for it (:func:`ensure_compiled`), so that ``import nonholo`` does not import
+numba. Then every marked function of every module that holds one becomes a numba dispatcher
+with ``cache=True``, and the module globals that name a marked function (in any module that
+imported it) are rebound to the dispatcher, so that a kernel calling another kernel finds the
+compiled one.
+
+The cache. Every compiled artefact lives under one directory, :func:`cache_dir`:
+``$NONHOLO_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/nonholo`` (``~/.cache/nonholo``). Under
+it, numba's cache (unless ``NUMBA_CACHE_DIR`` is already set, which then wins) is in
+``numba-<key>``, where the key hashes nonholo's own source files and numba's version: numba
+checks only a cached function's own file, so a changed callee in another file would otherwise
+load a stale compiled caller. Generated loops are in ``generated/``, named by the hash of their
+source (:mod:`nonholo.kernels.compose`). Removing the directory is a cold start.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import importlib.metadata
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+__all__ = ["cache_dir", "ensure_compiled", "kernel", "numba_available"]
+
+#: ``(module name, function name)`` of every marked function, in marking order.
+_MARKED: list[tuple[str, str]] = []
+#: What each marked function becomes: ``{module name: {function name: options}}``.
+_OPTIONS: dict[str, dict[str, dict[str, Any]]] = {}
+#: Plain function -> dispatcher, once compiled.
+_DISPATCHERS: dict[Callable[..., Any], Any] = {}
+_NUMBA: Any = None
+#: How many marks the last compilation saw (a new mark, e.g. a user's kernel, triggers another).
+_SEEN = 0
+
+
+def kernel(fn: Callable[..., Any] | None = None, **options: Any) -> Any:
+    """Mark a module-level function as (part of) a component's compiled form.
+
+    Parameters
+    ----------
+    fn : callable
+        The function; ``@kernel`` or ``@kernel(inline="always")``.
+    **options
+        Extra ``numba.njit`` options. Always set: ``cache=True``, ``error_model="numpy"``
+        (a division by zero gives inf/nan, which the simulator reports, instead of raising in
+        a thread) and ``fastmath=False`` (a robot's result must not depend on its SIMD lane,
+        hence on the batch size or the thread count).
+    """
+
+    def mark(f: Callable[..., Any]) -> Callable[..., Any]:
+        _MARKED.append((f.__module__, f.__name__))
+        _OPTIONS.setdefault(f.__module__, {})[f.__name__] = options
+        if _NUMBA is not None:  # marked after the first compilation: compile it now
+            _compile_new()
+            return _DISPATCHERS.get(f, f)
+        return f
+
+    return mark if fn is None else mark(fn)
+
+
+def cache_dir() -> Path:
+    """The directory that holds every compiled artefact of nonholo (module docstring)."""
+    env = os.environ.get("NONHOLO_CACHE_DIR")
+    if env:
+        return Path(env).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "nonholo"
+
+
+@functools.cache
+def _source_key() -> str:
+    """Hash of nonholo's source files and numba's version (the numba cache's directory key)."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    try:
+        h.update(importlib.metadata.version("numba").encode())
+    except importlib.metadata.PackageNotFoundError:
+        h.update(b"no numba")
+    h.update(sys.version.encode())
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def numba_available() -> bool:
+    """Whether numba can be imported (it is a core dependency; a broken install says no)."""
+    try:
+        _import_numba()
+    except ImportError:
+        return False
+    return True
+
+
+def _import_numba() -> Any:
+    global _NUMBA
+    if _NUMBA is None:
+        if "numba" not in sys.modules and not os.environ.get("NUMBA_CACHE_DIR"):
+            path = cache_dir() / f"numba-{_source_key()}"
+            try:
+                path.mkdir(parents=True, exist_ok=True)
+                os.environ["NUMBA_CACHE_DIR"] = str(path)
+            except OSError:  # unwritable: numba then caches beside the sources, or not at all
+                pass
+        import numba
+
+        _NUMBA = numba
+    return _NUMBA
+
+
+def _compile_new() -> None:
+    global _SEEN
+    if _SEEN == len(_MARKED):
+        return
+    _SEEN = len(_MARKED)
+    numba = _NUMBA
+    for module_name, names in _OPTIONS.items():
+        module = sys.modules[module_name]
+        for name, options in names.items():
+            plain = getattr(module, name)
+            if plain in _DISPATCHERS.values():
+                continue
+            if plain not in _DISPATCHERS:
+                jit = {"error_model": "numpy", "fastmath": False, "inline": "always", **options}
+                try:
+                    _DISPATCHERS[plain] = numba.njit(cache=True, **jit)(plain)
+                except RuntimeError:  # no writable cache directory: compile in every process
+                    _DISPATCHERS[plain] = numba.njit(cache=False, **jit)(plain)
+    # rebind every global that names a marked plain function, wherever it was imported
+    for module in list(sys.modules.values()):
+        name = getattr(module, "__name__", "")
+        if not (name == "nonholo" or name.startswith("nonholo.") or name in _OPTIONS):
+            continue
+        for attr, value in list(vars(module).items()):
+            if callable(value) and value in _DISPATCHERS:
+                setattr(module, attr, _DISPATCHERS[value])
+
+
+def ensure_compiled() -> Any:
+    """Import numba and turn every marked function into its dispatcher; returns numba.
+
+    Raises
+    ------
+    ImportError
+        If numba cannot be imported.
+    """
+    numba = _import_numba()
+    _compile_new()
+    return numba
+
+
+def dispatcher(fn: Callable[..., Any]) -> Any:
+    """The compiled form of a marked function (after :func:`ensure_compiled`)."""
+    return _DISPATCHERS.get(fn, fn)
