@@ -180,6 +180,19 @@ def position_error_kernel(W, j, q, ref, shift):
 
 
 @kernel
+def wrap_angle_kernel(a):
+    """:func:`wrap_angle` of one angle: into (-pi, pi], by the same formula."""
+    return np.pi - (np.pi - a) % (2 * np.pi)
+
+
+@kernel
+def tracking_error_kernel(W, j, q, ref, shift):
+    """:func:`tracking_error` of robot j, Eq. (12): ``(e1, e2, e3)`` with e3 wrapped."""
+    e1, e2, _, _, _, _ = position_error_kernel(W, j, q, ref, shift)
+    return e1, e2, wrap_angle_kernel(W[ref + 2, j] - W[q + 2, j])
+
+
+@kernel
 def error_rate_kernel(e1, e2, c3, s3, v, w, v_r, w_r, dl):
     """``_error_rate`` of one robot: Eq. (13) generalised to the error point ``dl``."""
     return (

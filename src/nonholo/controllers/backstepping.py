@@ -86,6 +86,13 @@ class Backstepping(TorqueController):
         tau = self.model.inverse_dynamics(q, V, V_c_dot + k4 * (V_c - V))
         return TorqueOutput(tau, V_c, np.zeros((*tau.shape[:-1], 0)))
 
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> Backstepping:
+        """Backstepping of a random velocity-gain law on a random model, for the form tests."""
+        from nonholo.controllers.velocity_gain import VelocityGain
+
+        return cls(VelocityGain.example(rng, n), Platform.example(rng, n), rng.uniform(2, 20, n))
+
     def compile_output(self, b: Builder) -> Callable[[str, int, int, int], None] | None:
         """Compiled twin of :meth:`output`: ``emit(t, x, ref, out)`` writes ``tau, V_c``.
 

@@ -151,6 +151,14 @@ class VelocityGain(KinematicController):
         return np.stack([v_c, w_c], axis=-1), np.stack([v_c_dot, w_c_dot], axis=-1)
 
     # ------------------------------------------------------------------ compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> VelocityGain:
+        """Random gains for n robots and a random error point, for the form tests."""
+        return cls(
+            rng.uniform(0.5, 3, n), rng.uniform(0.5, 3, n), rng.uniform(0.5, 2, n),
+            error_point=str(rng.choice(ERROR_POINTS)),
+        )  # fmt: skip
+
     def pack(self, b: Builder, com_offset: float | np.ndarray) -> int:
         """Pack ``k1, k2, ky``, the error point ``dl`` and ``shift = dl - com_offset``."""
         dl = self.point_offset(com_offset)

@@ -50,6 +50,7 @@ class Builder:
         self.next_row = first_row
         self.param_rows: list[tuple[int, np.ndarray]] = []
         self.functions: dict[Callable[..., Any], str] = {}
+        self.arrays: list[np.ndarray] = []
         self.lines: list[str] = []
 
     def params(self, *values: Any) -> int:
@@ -60,6 +61,15 @@ class Builder:
             self.param_rows.append((self.next_row, col))
             self.next_row += 1
         return first
+
+    def array(self, value: Any) -> str:
+        """Pass an array shared by every robot (a path's table); returns its name in the loop.
+
+        The name is an argument of the kernels' calls (``arrays[i]``): the data is not compiled
+        in, so another path reuses the compiled loop.
+        """
+        self.arrays.append(np.ascontiguousarray(value, dtype=float))
+        return f"arrays[{len(self.arrays) - 1}]"
 
     def scratch(self, k: int) -> int:
         """Reserve ``k`` rows of working space for one robot; returns the first."""

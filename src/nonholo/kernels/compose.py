@@ -83,6 +83,7 @@ class Composed:
     nu: int
     key: str
     width: int
+    arrays: tuple[np.ndarray, ...]
 
     def run(
         self,
@@ -106,7 +107,7 @@ class Composed:
         threads = min(threads, len(chunks))
         x0 = np.ascontiguousarray(x0, dtype=float)
         args = (x0, self.P, self.prow, ref_tab, ref_idx, float(dt), np.int64(n_steps))
-        args += (np.int64(hold), out_idx, X, U)
+        args += (np.int64(hold), out_idx, X, U, self.arrays)
 
         def one(c: int) -> None:
             self.module.chunk(np.int64(c), *args)
@@ -150,7 +151,7 @@ def _function(name: str, args: str, lines: list[str], rows: int, width: int) -> 
     do not overlap, which it must know to vectorise.
     """
     return (
-        f"@numba.njit(**_JIT)\ndef {name}(Wf, {args}):\n"
+        f"@numba.njit(**_JIT)\ndef {name}(Wf, {args}, arrays):\n"
         f"    W = numba.carray(data_pointer(Wf), ({rows}, {width}))\n"
         f"    for j in range({width}):\n{_block(lines, 8)}\n\n"
     )
@@ -231,9 +232,9 @@ def compose(
         if s != 3:  # stage 3 reads stage 2's reference, at the same time
             lines.append(f"load_reference(W, m, ref_tab, ref_idx, lo, r + {(0, 1, 1, 2)[s - 1]})")
         if every_stage or (control and s == 1):
-            lines.append(f"stage_cr(Wf, {t})")
+            lines.append(f"stage_cr(Wf, {t}, arrays)")
         else:
-            lines.append(f"stage_r(Wf, {t})")
+            lines.append(f"stage_r(Wf, {t}, arrays)")
         update = []
         if every_stage and s == 1:
             update += [f"W[{RU + a}, j] = W[{RUS + a}, j]" for a in range(nu)]
@@ -271,7 +272,7 @@ def compose(
     final_control += [f"    W[{RY + a}, j] = W[{RX + a}, j]" for a in range(nx)]
     final_control += [
         "load_reference(W, m, ref_tab, ref_idx, lo, 2 * n_steps)",
-        "stage_cr(Wf, t_end)",
+        "stage_cr(Wf, t_end, arrays)",
         f"for j in range({width}):",
     ]
     final_control += [f"    W[{RU + a}, j] = W[{RUS + a}, j]" for a in range(nu)]
@@ -292,7 +293,7 @@ def compose(
         final_control=_block(final_control, 8),
     )
     module, key = _load(source)
-    return Composed(module, prow, np.ascontiguousarray(P), nx, nu, key, width)
+    return Composed(module, prow, np.ascontiguousarray(P), nx, nu, key, width, tuple(b.arrays))
 
 
 def evaluator(
@@ -333,6 +334,7 @@ def evaluator(
             np.ascontiguousarray(P),
             prow,
             result,
+            tuple(b.arrays),
         )
         return result
 
@@ -441,7 +443,7 @@ def load_reference(W, m, ref_tab, ref_idx, lo, r):
 
 
 @numba.njit(nogil=True, **_JIT)
-def chunk(c, x_init, P, prow, ref_tab, ref_idx, dt, n_steps, hold, out_idx, X, U):
+def chunk(c, x_init, P, prow, ref_tab, ref_idx, dt, n_steps, hold, out_idx, X, U, arrays):
     lo = c * {width}
     m = min({width}, x_init.shape[0] - lo)
     Wf = np.zeros({rows} * {width})
@@ -482,7 +484,7 @@ def chunk(c, x_init, P, prow, ref_tab, ref_idx, dt, n_steps, hold, out_idx, X, U
 _EVAL_TEMPLATE = (
     _HEADER
     + """@numba.njit(**_JIT)
-def evaluate(t, X_in, REF, P, prow, out):
+def evaluate(t, X_in, REF, P, prow, out, arrays):
     m = X_in.shape[0]
     Wf = np.zeros({rows} * m)
     W = Wf.reshape(({rows}, m))
@@ -493,7 +495,7 @@ def evaluate(t, X_in, REF, P, prow, out):
             W[{RR} + a, j] = REF[j, a]
         for a in range(prow.size):
             W[prow[a], j] = P[j, a]
-    component(Wf, t, 0, {RR}, {ROUT})
+    component(Wf, t, 0, {RR}, {ROUT}, arrays)
     for j in range(m):
         for a in range({n_out}):
             out[j, a] = W[{ROUT} + a, j]

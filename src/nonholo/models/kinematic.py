@@ -59,6 +59,11 @@ class KinematicPlatform:
         V = np.asarray(V, dtype=float)
         return _kinematics(q[..., 2], V[..., 0], V[..., 1], self.com_offset)
 
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> KinematicPlatform:
+        """A random steering system of n robots, for the form tests."""
+        return cls(rng.uniform(0, 0.4, n))
+
     def compile_rate(self, b: Builder) -> Callable[[str, int, int, int], None]:
         """Compiled twin of :meth:`kinematics`: ``emit(t, x, u, out)``, 3 rows at ``out``."""
         p = b.params(self.com_offset)

@@ -435,6 +435,21 @@ class Platform:
         return self.params.com_offset
 
     # ------------------------------------------------------------------ compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int, coulomb: bool = True) -> Platform:
+        """A random platform of n robots (per-robot parameters), for the form tests."""
+        params = PlatformParams(
+            mass=rng.uniform(5, 15, n),
+            inertia=rng.uniform(3, 8, n),
+            com_offset=rng.uniform(0, 0.4, n),
+            wheel_radius=rng.uniform(0.1, 2, n),
+            half_track=rng.uniform(0.2, 0.8, n),
+            friction=rng.uniform(0, 0.5, n),
+            coulomb=rng.uniform(0, 1, n) if coulomb else 0.0,
+            coulomb_width=rng.uniform(0.05, 1, n),
+        )
+        return cls(params, model=str(rng.choice(MODELS)))
+
     def pack(self, b: Builder) -> int:
         """Pack the reduced-model coefficients into per-robot rows (layout: ``_P_*``)."""
         p = self.params
