@@ -96,6 +96,17 @@ def _forms(obj: Any, s: dict[str, np.ndarray], name: str) -> tuple[list[str], np
         out = obj.applied_torque(t, s["q"], s["V"], s["tau"])
         emit = obj.compile_applied_torque
         return ["q", "V", "tau"], out, lambda b: _adapt(emit(b), "applied")
+    if name == "compile_sample":  # a reference: the block at t for per-robot offsets
+        t_r = 1.3
+        r = [obj.sample(t_r, float(di)) for di in s["d"]]
+        q_r = np.array([x.q_r for x in r])
+        out = np.column_stack(
+            [q_r, np.cos(q_r[:, 2]), np.sin(q_r[:, 2]), [x.V_r for x in r], [x.dV_r for x in r]]
+        )
+        emit = obj.compile_sample
+        return ["q"], out, lambda b: (lambda e: lambda t, x, ref, o: e(str(t_r), o))(
+            emit(b, s["d"])
+        )
     raise AssertionError(f"{type(obj).__name__}.{name}: no numpy twin known to this test")
 
 
@@ -125,7 +136,7 @@ CASES = [
 
 def test_every_component_with_a_compiled_form_is_found() -> None:
     names = {cls.__name__ for cls, _ in CASES}
-    assert {"Platform", "KinematicPlatform", "VelocityGain", "Backstepping"} <= names
+    assert {"Platform", "KinematicPlatform", "VelocityGain", "Backstepping", "Circle"} <= names
 
 
 @pytest.mark.parametrize(("cls", "name"), CASES, ids=[f"{c.__name__}.{n}" for c, n in CASES])

@@ -183,9 +183,9 @@ def test_a_kinematic_plant_stands_still_until_the_first_command_arrives() -> Non
     np.testing.assert_array_equal(late.V[10:], late.V_c[:-10])
 
 
-def test_delay_degrades_tracking_and_the_delayed_run_uses_the_numpy_path() -> None:
+def test_delay_degrades_tracking_and_the_delayed_run_is_compiled() -> None:
     base, late = tracking_run(t_final=8.0), tracking_run(delay=0.1, t_final=8.0)
-    assert late.info["kernel"] == "numpy"
+    assert late.info["kernel"] == "compiled"
     assert np.max(np.abs(late.e[-100:])) > np.max(np.abs(base.e[-100:]))
 
 

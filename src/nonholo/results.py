@@ -7,7 +7,6 @@ access from the recorded state, so a large batch pays only for what it reads.
 
 from __future__ import annotations
 
-import csv
 import io
 import json
 import os
@@ -406,17 +405,30 @@ class SimResult:
         return pd.DataFrame(data)
 
     def timeseries_csv(self) -> str:
-        """The main time series as CSV text (a ``robot`` column for batches)."""
+        """The main time series as CSV text (a ``robot`` column for batches).
+
+        Numbers with 10 significant digits (``%.10g``), formatted a block of rows at a time by
+        one ``%`` of a repeated row format: several times faster than a csv writer's per-value
+        formatting, so that writing a result takes about as long as simulating it.
+        """
         cols = self._series()
-        buf = io.StringIO()
-        writer = csv.writer(buf, lineterminator="\n")
         n = self.q.shape[0] if self.batched else 1
-        writer.writerow((["robot"] if self.batched else []) + ["t"] + [c[0] for c in cols])
+        header = (["robot"] if self.batched else []) + ["t"] + [c[0] for c in cols]
+        row = ",".join((["%d"] if self.batched else []) + ["%.10g"] * (1 + len(cols))) + "\n"
+        parts = [",".join(header) + "\n"]
+        block = 4096  # rows a format call
         for r in range(n):
             data = np.column_stack([self.t, *self._series_block(r, cols)])
-            for row in data:
-                writer.writerow(([r] if self.batched else []) + [f"{x:.10g}" for x in row])
-        return buf.getvalue()
+            if self.batched:
+                data = np.column_stack([np.full(len(data), r), data])
+            for lo in range(0, len(data), block):
+                chunk = data[lo : lo + block]
+                values = chunk.tolist()
+                if self.batched:
+                    for v in values:
+                        v[0] = int(v[0])
+                parts.append((row * len(chunk)) % tuple(x for v in values for x in v))
+        return "".join(parts)
 
     def save(self, directory: str | os.PathLike[str]) -> dict[str, Path]:
         """Write ``result.npz``, ``timeseries.csv`` and ``metrics.json`` atomically.
@@ -429,7 +441,7 @@ class SimResult:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         buf = io.BytesIO()
-        np.savez_compressed(buf, **self.arrays())
+        np.savez(buf, **self.arrays())  # uncompressed: zlib would take 30x longer than the run
         paths = {
             "npz": directory / "result.npz",
             "csv": directory / "timeseries.csv",

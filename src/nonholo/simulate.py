@@ -439,8 +439,6 @@ def simulate(
                 f"method = {method!r}: {what} needs method 'rk4' (the controller is sampled "
                 "on the fixed dt grid)"
             )
-        if fast:
-            raise ValueError(f"fast = True: the numba kernel has no {what}; use fast=None")
     if (
         sensor is not None
         and isinstance(loop, _KinematicLoop)
@@ -528,7 +526,17 @@ def simulate(
         )
     arrays = None
     seen = None
-    if sampled:
+    if sampled and fast is not False:
+        compiled, why = _compiled_sampled_run(
+            loop, reference, x0, dt, n_steps, hold or 1, out_idx, sensor, n_delay
+        )
+        if compiled is None:
+            info["kernel_reason"] = why
+        else:
+            X_, U_, D_, Y_, info["threads"] = compiled
+            arrays, seen = [X_, U_], (D_, Y_)
+            info["kernel"] = "compiled"
+    if sampled and arrays is None:
         ref_grid = sample_for(reference, _half_step_times(n_steps, dt, reference.duration), d)
         noise = sensor.stream(n) if sensor is not None else None
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
@@ -536,7 +544,7 @@ def simulate(
                 loop, ref_grid, x0, dt, n_steps, hold or 1, out_idx, noise, n_delay
             )
         info["kernel"] = "numpy"
-    elif method == "rk4" and fast is not False:
+    elif method == "rk4" and fast is not False and not sampled:
         compiled, why = _compiled_run(loop, reference, x0, dt, n_steps, hold, out_idx)
         if compiled is None:
             if fast:
@@ -619,6 +627,11 @@ def _reference_table(
     else:
         uniq, inv = np.unique(np.asarray(com_offset, dtype=float), return_inverse=True)
         idx = np.broadcast_to(inv.ravel(), (n,)).astype(np.int64)
+    sample = compiled_method(reference, "compile_sample", "sample")
+    if sample is not None:  # the reference's compiled form fills the table
+        from nonholo.kernels import compose
+
+        return compose.tabulator(uniq, lambda b: sample(b, uniq))(t), idx
     table = np.empty((uniq.size, t.size, 9))
     for o, offset in enumerate(uniq):
         s = sample_for(reference, t, float(offset))
@@ -629,6 +642,58 @@ def _reference_table(
         table[o, :, 5:7] = np.broadcast_to(np.asarray(s.V_r, dtype=float), (t.size, 2))
         table[o, :, 7:9] = np.broadcast_to(np.asarray(s.dV_r, dtype=float), (t.size, 2))
     return table, idx
+
+
+def _noise(sensor: Sensor | None, n: int, n_samples: int) -> np.ndarray:
+    """Every measurement-noise sample of a run, (1 or N, samples, 5): ``NoiseStream``'s draws.
+
+    Robot i's (or the shared) generator ``default_rng(seed_i)`` gives its standard normals in
+    sequence, so drawing them at once gives the numbers the stream draws chunk by chunk.
+    """
+    if sensor is None:
+        return np.zeros((1, n_samples, 5))
+    stream = sensor.stream(n)
+    return np.stack([rng.standard_normal((n_samples, 5)) * stream.std for rng in stream.rngs])
+
+
+def _compiled_sampled_run(
+    loop: _DynamicLoop | _KinematicLoop,
+    reference: Reference,
+    x0: np.ndarray,
+    dt: float,
+    n_steps: int,
+    hold: int,
+    out_idx: np.ndarray,
+    sensor: Sensor | None,
+    n_delay: int,
+) -> tuple[tuple[np.ndarray, ...] | None, str]:
+    """``_rk4_sampled`` in the compiled core; ``(None, why)`` when a part has no compiled form."""
+    from nonholo.kernels import compose, jit
+
+    try:
+        make_rate, make_control = loop.compiled_parts()
+    except NotCompilable as exc:
+        return None, str(exc)
+    if not jit.numba_available():
+        return None, "numba cannot be imported (a broken install: pip install --force-reinstall numba)"
+    n = x0.shape[0]
+    dynamic = isinstance(loop, _DynamicLoop)
+    n_meas = 5 if dynamic else 3
+    try:
+        composed = compose.compose_sampled(
+            n, loop.nx - loop.nz, loop.nz, loop.nu, 4 if dynamic else 2, n_meas, make_rate,
+            make_control,
+        )  # fmt: skip
+    except NotCompilable as exc:
+        return None, str(exc)
+    table, idx = _reference_table(reference, loop.plant.com_offset, dt, n_steps, n)
+    n_samples = len(range(0, n_steps, hold)) + (n_steps % hold == 0)
+    noise = _noise(sensor, n, n_samples)
+    out = np.ascontiguousarray(out_idx, dtype=np.int64)
+    result = compose.run_sampled(
+        composed, x0, table, idx, noise, dt, n_steps, hold, n_delay, out, n_meas
+    )
+    return result, ""
 
 
 def _compiled_run(

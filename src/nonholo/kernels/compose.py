@@ -296,6 +296,136 @@ def compose(
     return Composed(module, prow, np.ascontiguousarray(P), nx, nu, key, width, tuple(b.arrays))
 
 
+def compose_sampled(
+    n: int,
+    plant_nx: int,
+    nz: int,
+    nu: int,
+    zdot_row: int,
+    n_meas: int,
+    make_rate: Callable[[Builder], Emitter],
+    make_control: Callable[[Builder], Emitter],
+    width: int | None = None,
+) -> Composed:
+    """The closed loop under a sampled controller: ``simulate._rk4_sampled``, compiled.
+
+    Every ``hold`` steps the controller sees the state plus the measurement noise on its first
+    ``n_meas`` entries; its output is held, and its plant part (the first two outputs) reaches
+    the plant ``n_delay`` steps later, through a queue of the sent outputs (the plant gets
+    zeros until the first arrives). Arguments as :func:`compose`; the module's ``chunk``
+    also records the delivered plant input and the measurement.
+    """
+    width = chunk_width(n) if width is None else int(width)
+    nx = plant_nx + nz
+    RX, RY, RK1, RS, RK, RU = 0, nx, 2 * nx, 3 * nx, 4 * nx, 5 * nx
+    RUP = RU + nu  # the plant's input: the held output with the delivered plant part
+    RM = RUP + nu  # the state the controller sees
+    RD = RM + nx  # the delivered plant part
+    RR = RD + 2
+    b = Builder(n, RR + REF_ROWS)
+    emit_rate = make_rate(b)
+    emit_control = make_control(b)
+    b.take()
+    emit_control("t", RM, RR, RU)
+    control_lines = b.take()
+    emit_rate("t", RY, RUP, RK)
+    zdot = [f"W[{RK + plant_nx + a}, j] = W[{RUP + zdot_row + a}, j]" for a in range(nz)]
+    rate_lines = b.take() + zdot
+    rows = b.next_row
+    functions = _function("stage_c", "t", control_lines, rows, width)
+    functions += _function("stage_r", "t", rate_lines, rows, width)
+    stages = []
+    for s in (1, 2, 3, 4):
+        t = ("t", "t + h2", "t + h2", "t + dt")[s - 1]
+        stages.append(f"stage_r(Wf, {t}, arrays)")
+        stages.append(f"for j in range({width}):")
+        for a in range(nx):
+            if s == 1:
+                stages.append(f"    W[{RK1 + a}, j] = W[{RK + a}, j]")
+            elif s == 2:
+                stages.append(f"    W[{RS + a}, j] = W[{RK + a}, j]")
+            elif s == 3:
+                stages.append(f"    W[{RS + a}, j] = W[{RS + a}, j] + W[{RK + a}, j]")
+            if s < 3:
+                stages.append(f"    W[{RY + a}, j] = W[{RX + a}, j] + h2 * W[{RK + a}, j]")
+            elif s == 3:
+                stages.append(f"    W[{RY + a}, j] = W[{RX + a}, j] + dt * W[{RK + a}, j]")
+            else:
+                stages.append(
+                    f"    W[{RX + a}, j] = W[{RX + a}, j] + h6 * "
+                    f"(W[{RK1 + a}, j] + 2.0 * W[{RS + a}, j] + W[{RK + a}, j])"
+                )
+    prow, P = b.param_table()
+    source = _SAMPLED_TEMPLATE.format(
+        imports=_imports(b),
+        functions=functions,
+        rows=rows,
+        width=width,
+        nx=nx,
+        nu=nu,
+        n_meas=n_meas,
+        RX=RX,
+        RY=RY,
+        RU=RU,
+        RUP=RUP,
+        RM=RM,
+        RD=RD,
+        RR=RR,
+        ref_rows=REF_ROWS,
+        stages=_block(stages, 8),
+    )
+    module, key = _load(source)
+    return Composed(
+        module, prow, np.ascontiguousarray(P), nx, nu, key, width, tuple(b.arrays)
+    )
+
+
+def run_sampled(
+    composed: Composed,
+    x0: np.ndarray,
+    ref_tab: np.ndarray,
+    ref_idx: np.ndarray,
+    noise: np.ndarray,
+    dt: float,
+    n_steps: int,
+    hold: int,
+    n_delay: int,
+    out_idx: np.ndarray,
+    n_meas: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """Run a :func:`compose_sampled` loop: ``(X, U, D, Y, threads)``.
+
+    ``noise`` is (1 or N, samples, 5): every robot's (or the shared) measurement noise.
+    """
+    n = x0.shape[0]
+    T = out_idx.size
+    X, U = np.empty((n, T, composed.nx)), np.empty((n, T, composed.nu))
+    D, Y = np.empty((n, T, 2)), np.empty((n, T, n_meas))
+    width = composed.width
+    chunks = range(-(-n // width))
+    threads = min(_threads(), len(chunks))
+    if n * n_steps < PARALLEL_MIN_WORK:
+        threads = 1
+    x0 = np.ascontiguousarray(x0, dtype=float)
+    noise = np.ascontiguousarray(noise, dtype=float)
+
+    def one(c: int) -> None:
+        composed.module.chunk(
+            np.int64(c), x0, composed.P, composed.prow, ref_tab, ref_idx, noise, float(dt),
+            np.int64(n_steps), np.int64(hold), np.int64(n_delay), np.int64(n_delay // hold + 2),
+            out_idx, X, U, D, Y,
+            composed.arrays,
+        )  # fmt: skip
+
+    if threads == 1:
+        for c in chunks:
+            one(c)
+    else:
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(one, chunks))
+    return X, U, D, Y, threads
+
+
 def evaluator(
     n: int, n_in: int, n_out: int, make: Callable[[Builder], Emitter]
 ) -> Callable[..., np.ndarray]:
@@ -337,6 +467,36 @@ def evaluator(
             tuple(b.arrays),
         )
         return result
+
+    return run
+
+
+def tabulator(
+    offsets: np.ndarray, make: Callable[[Builder], Callable[[str, int], None]]
+) -> Callable[[np.ndarray], np.ndarray]:
+    """A compiled sampler of a reference's compiled form on a time grid, one column an offset.
+
+    ``make(builder)`` packs the reference for the given tracked-point offsets (per-column
+    parameters) and returns ``emit(t, out)``, which writes the 9-row block at time ``t``. The
+    returned function takes the times (T,) and returns the table (n_offsets, T, 9) the loop
+    reads: the reference is evaluated once per time and offset, not per robot.
+    """
+    n = offsets.size
+    b = Builder(n, REF_ROWS)
+    emit = make(b)
+    b.take()
+    emit("t", 0)
+    functions = _function("component", "t", b.take(), b.next_row, n)
+    prow, P = b.param_table()
+    source = _TABLE_TEMPLATE.format(
+        imports=_imports(b), functions=functions, rows=b.next_row, n=n, ref_rows=REF_ROWS
+    )
+    module, _ = _load(source)
+
+    def run(times: np.ndarray) -> np.ndarray:
+        table = np.empty((n, times.size, REF_ROWS))
+        module.tabulate(np.ascontiguousarray(times, dtype=float), P, prow, table, tuple(b.arrays))
+        return table
 
     return run
 
@@ -500,4 +660,112 @@ def evaluate(t, X_in, REF, P, prow, out, arrays):
         for a in range({n_out}):
             out[j, a] = W[{ROUT} + a, j]
 """
+)
+
+_TABLE_TEMPLATE = (
+    _HEADER
+    + '''@numba.njit(**_JIT)
+def tabulate(times, P, prow, table, arrays):
+    Wf = np.zeros({rows} * {n})
+    W = numba.carray(data_pointer(Wf), ({rows}, {n}))
+    for j in range({n}):
+        for a in range(prow.size):
+            W[prow[a], j] = P[j, a]
+    for r in range(times.size):
+        component(Wf, times[r], arrays)
+        for j in range({n}):
+            for a in range({ref_rows}):
+                table[j, r, a] = W[a, j]
+'''
+)
+
+_SAMPLED_TEMPLATE = (
+    _HEADER
+    + '''@numba.njit(**_JIT)
+def load_reference(W, m, ref_tab, ref_idx, lo, r):
+    if ref_tab.shape[0] == 1:
+        for a in range({ref_rows}):
+            value = ref_tab[0, r, a]
+            for j in range({width}):
+                W[{RR} + a, j] = value
+    else:
+        for a in range({ref_rows}):
+            for j in range({width}):
+                W[{RR} + a, j] = ref_tab[ref_idx[lo + min(j, m - 1)], r, a]
+
+
+@numba.njit(**_JIT)
+def sample(Wf, W, m, lo, k, dt, ref_tab, ref_idx, noise, count, arrays):
+    """The controller's sample at step k: measure, evaluate, hold."""
+    shared = noise.shape[0] == 1
+    for j in range({width}):
+        i = 0 if shared else lo + min(j, m - 1)
+        for a in range({nx}):
+            W[{RM} + a, j] = W[{RX} + a, j]
+        for a in range({n_meas}):
+            W[{RM} + a, j] = W[{RX} + a, j] + noise[i, count, a]
+    load_reference(W, m, ref_tab, ref_idx, lo, 2 * k)
+    stage_c(Wf, k * dt, arrays)
+
+
+@numba.njit(nogil=True, **_JIT)
+def chunk(c, x_init, P, prow, ref_tab, ref_idx, noise, dt, n_steps, hold, n_delay, queue,
+          out_idx, X, U, D, Y, arrays):
+    lo = c * {width}
+    m = min({width}, x_init.shape[0] - lo)
+    Wf = np.zeros({rows} * {width})
+    W = numba.carray(data_pointer(Wf), ({rows}, {width}))
+    for j in range({width}):
+        i = lo + min(j, m - 1)
+        for a in range({nx}):
+            W[{RX} + a, j] = x_init[i, a]
+        for a in range(prow.size):
+            W[prow[a], j] = P[i, a]
+    arrival = np.empty(queue, dtype=np.int64)
+    sent = np.zeros((queue, 2, {width}))
+    head = 0
+    tail = 0
+    count = 0
+    h2 = dt / 2
+    h6 = dt / 6
+    slot = 0
+    for k in range(n_steps + 1):
+        if k % hold == 0 and (k < n_steps or n_steps % hold == 0):
+            sample(Wf, W, m, lo, k, dt, ref_tab, ref_idx, noise, count, arrays)
+            count += 1
+            q = tail % queue
+            for j in range({width}):
+                sent[q, 0, j] = W[{RU}, j]
+                sent[q, 1, j] = W[{RU} + 1, j]
+            arrival[q] = k + n_delay
+            tail += 1
+        while head < tail and arrival[head % queue] <= k:
+            q = head % queue
+            for j in range({width}):
+                W[{RD}, j] = sent[q, 0, j]
+                W[{RD} + 1, j] = sent[q, 1, j]
+            head += 1
+        if out_idx[slot] == k:
+            for j in range(m):
+                for a in range({nx}):
+                    X[lo + j, slot, a] = W[{RX} + a, j]
+                for a in range({nu}):
+                    U[lo + j, slot, a] = W[{RU} + a, j]
+                D[lo + j, slot, 0] = W[{RD}, j]
+                D[lo + j, slot, 1] = W[{RD} + 1, j]
+                for a in range({n_meas}):
+                    Y[lo + j, slot, a] = W[{RM} + a, j]
+            slot += 1
+        if k == n_steps:
+            break
+        t = k * dt
+        for j in range({width}):
+            for a in range({nu}):
+                W[{RUP} + a, j] = W[{RU} + a, j]
+            W[{RUP}, j] = W[{RD}, j]
+            W[{RUP} + 1, j] = W[{RD} + 1, j]
+            for a in range({nx}):
+                W[{RY} + a, j] = W[{RX} + a, j]
+{stages}
+'''
 )

@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from nonholo._validation import as_param, check_param, check_vector
+from nonholo.kernels.builder import Builder
+from nonholo.kernels.jit import kernel
+from nonholo.kernels.mathlib import sincos
 from nonholo.references.base import Reference, RefSample, offset_point
 
 __all__ = ["Circle", "Line"]
@@ -31,6 +37,47 @@ def _constant_velocity(
     q_r = offset_point(np.stack([px, py], axis=-1), th, com_offset)
     V_r = np.broadcast_to(np.array([v, omega]), (*t.shape, 2)).copy()
     return RefSample(q_r, V_r, np.zeros_like(V_r))
+
+
+def _compile_constant_velocity(
+    b: Builder, v: float, omega: float, start: np.ndarray, com_offset: Any
+) -> Callable[[str, int], None]:
+    """Compiled twin of :func:`_constant_velocity`: ``emit(t, out)`` writes the 9-row block."""
+    th0 = start[2]
+    d = np.asarray(com_offset, dtype=float)
+    p0x = start[0] - d * np.cos(th0)  # as _constant_velocity's p0
+    p0y = start[1] - d * np.sin(th0)
+    p = b.params(v, omega, th0, p0x, p0y, d)
+
+    def emit(t: str, out: int) -> None:
+        b.call(_constant_velocity_kernel, t, p, out)
+
+    return emit
+
+
+@kernel
+def _constant_velocity_kernel(W, j, t, p, out):
+    """:func:`_constant_velocity` of robot j at time t (reference block rows)."""
+    v, omega, th0, p0x, p0y, d = (
+        W[p, j],
+        W[p + 1, j],
+        W[p + 2, j],
+        W[p + 3, j],
+        W[p + 4, j],
+        W[p + 5, j],
+    )
+    th = th0 + omega * t
+    wt = omega * t
+    sinc_a = 1.0 if wt == 0 else math.sin(wt / 2) / (wt / 2)
+    mid = th0 + wt / 2
+    chord = v * t * sinc_a
+    c_mid, s_mid = sincos(mid)
+    px = p0x + chord * c_mid
+    py = p0y + chord * s_mid
+    c, s = sincos(th)
+    W[out, j], W[out + 1, j], W[out + 2, j] = px + d * c, py + d * s, th  # offset_point
+    W[out + 3, j], W[out + 4, j] = c, s
+    W[out + 5, j], W[out + 6, j], W[out + 7, j], W[out + 8, j] = v, omega, 0.0, 0.0
 
 
 @dataclass(frozen=True)
@@ -90,6 +137,16 @@ class Circle(Reference):
         """Evaluate the reference (see :meth:`Reference.sample`)."""
         return _constant_velocity(t, self.v, self.omega, np.array(self.start), com_offset)
 
+    def compile_sample(self, b: Builder, com_offset: Any) -> Callable[[str, int], None]:
+        """Compiled twin of :meth:`sample`: ``emit(t, out)`` writes the reference block."""
+        return _compile_constant_velocity(b, self.v, self.omega, np.array(self.start), com_offset)
+
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> Circle:
+        """A random circle (or, one time in four, a straight line), for the form tests."""
+        omega = 0.0 if rng.random() < 0.25 else float(rng.uniform(-2, 2))
+        return cls(float(rng.uniform(0.5, 3)), omega, tuple(rng.uniform(-2, 2, 3)))
+
 
 @dataclass(frozen=True)
 class Line(Reference):
@@ -123,3 +180,15 @@ class Line(Reference):
         """Evaluate the reference (see :meth:`Reference.sample`)."""
         start = np.array([*self.start, self.heading])
         return _constant_velocity(t, self.speed, 0.0, start, com_offset)
+
+    def compile_sample(self, b: Builder, com_offset: Any) -> Callable[[str, int], None]:
+        """Compiled twin of :meth:`sample`: ``emit(t, out)`` writes the reference block."""
+        start = np.array([*self.start, self.heading])
+        return _compile_constant_velocity(b, self.speed, 0.0, start, com_offset)
+
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> Line:
+        """A random line, for the form tests."""
+        return cls(
+            float(rng.uniform(0.5, 3)), float(rng.uniform(-4, 4)), tuple(rng.uniform(-2, 2, 2))
+        )
