@@ -157,6 +157,32 @@ def _function(name: str, args: str, lines: list[str], rows: int, width: int) -> 
     )
 
 
+def _rk4_update(s: int, nx: int, RX: int, RY: int, RK1: int, RS: int, RK: int) -> list[str]:
+    """Robot j's RK4 bookkeeping after stage s's rate (in RK): the one RK4 of the core.
+
+    As ``simulate._rk4``: k1 kept, k2 + k3 summed, the next stage state ``x + h k``, and at the
+    fourth stage ``x + h6 (k1 + 2 (k2 + k3) + k4)``.
+    """
+    lines = []
+    for a in range(nx):
+        if s == 1:
+            lines.append(f"W[{RK1 + a}, j] = W[{RK + a}, j]")
+        elif s == 2:
+            lines.append(f"W[{RS + a}, j] = W[{RK + a}, j]")
+        elif s == 3:
+            lines.append(f"W[{RS + a}, j] = W[{RS + a}, j] + W[{RK + a}, j]")
+        if s < 3:
+            lines.append(f"W[{RY + a}, j] = W[{RX + a}, j] + h2 * W[{RK + a}, j]")
+        elif s == 3:
+            lines.append(f"W[{RY + a}, j] = W[{RX + a}, j] + dt * W[{RK + a}, j]")
+        else:
+            lines.append(
+                f"W[{RX + a}, j] = W[{RX + a}, j] + h6 * "
+                f"(W[{RK1 + a}, j] + 2.0 * W[{RS + a}, j] + W[{RK + a}, j])"
+            )
+    return lines
+
+
 def compose(
     n: int,
     plant_nx: int,
@@ -238,22 +264,7 @@ def compose(
         update = []
         if every_stage and s == 1:
             update += [f"W[{RU + a}, j] = W[{RUS + a}, j]" for a in range(nu)]
-        for a in range(nx):
-            if s == 1:
-                update.append(f"W[{RK1 + a}, j] = W[{RK + a}, j]")
-            elif s == 2:
-                update.append(f"W[{RS + a}, j] = W[{RK + a}, j]")
-            elif s == 3:
-                update.append(f"W[{RS + a}, j] = W[{RS + a}, j] + W[{RK + a}, j]")
-            if s < 3:
-                update.append(f"W[{RY + a}, j] = W[{RX + a}, j] + h2 * W[{RK + a}, j]")
-            elif s == 3:
-                update.append(f"W[{RY + a}, j] = W[{RX + a}, j] + dt * W[{RK + a}, j]")
-            else:  # simulate._rk4: x + h6 * (k1 + 2 (k2 + k3) + k4)
-                update.append(
-                    f"W[{RX + a}, j] = W[{RX + a}, j] + h6 * "
-                    f"(W[{RK1 + a}, j] + 2.0 * W[{RS + a}, j] + W[{RK + a}, j])"
-                )
+        update += _rk4_update(s, nx, RX, RY, RK1, RS, RK)
         return [*lines, f"for j in range({width}):", *("    " + line for line in update)]
 
     step_control = [line for s in (1, 2, 3, 4) for line in stage(s, True)]
@@ -339,22 +350,7 @@ def compose_sampled(
         t = ("t", "t + h2", "t + h2", "t + dt")[s - 1]
         stages.append(f"stage_r(Wf, {t}, arrays)")
         stages.append(f"for j in range({width}):")
-        for a in range(nx):
-            if s == 1:
-                stages.append(f"    W[{RK1 + a}, j] = W[{RK + a}, j]")
-            elif s == 2:
-                stages.append(f"    W[{RS + a}, j] = W[{RK + a}, j]")
-            elif s == 3:
-                stages.append(f"    W[{RS + a}, j] = W[{RS + a}, j] + W[{RK + a}, j]")
-            if s < 3:
-                stages.append(f"    W[{RY + a}, j] = W[{RX + a}, j] + h2 * W[{RK + a}, j]")
-            elif s == 3:
-                stages.append(f"    W[{RY + a}, j] = W[{RX + a}, j] + dt * W[{RK + a}, j]")
-            else:
-                stages.append(
-                    f"    W[{RX + a}, j] = W[{RX + a}, j] + h6 * "
-                    f"(W[{RK1 + a}, j] + 2.0 * W[{RS + a}, j] + W[{RK + a}, j])"
-                )
+        stages += ["    " + line for line in _rk4_update(s, nx, RX, RY, RK1, RS, RK)]
     prow, P = b.param_table()
     source = _SAMPLED_TEMPLATE.format(
         imports=_imports(b),
