@@ -101,6 +101,7 @@ References
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -113,6 +114,8 @@ from nonholo.controllers.base import (
     TorqueOutput,
     check_parts,
 )
+from nonholo.kernels.builder import Builder, compiled_method, copy2
+from nonholo.kernels.jit import kernel
 from nonholo.models.platform import Platform
 from nonholo.references.base import RefSample
 
@@ -210,6 +213,31 @@ def declared_bound(ctrl: Any, V: np.ndarray, V_c_dot: np.ndarray) -> np.ndarray:
     return uncertainty_bound(ctrl.model, V, V_c_dot, *(getattr(ctrl, n) for n in BOUND_FIELDS))
 
 
+def pack_declared_bound(b: Builder, ctrl: Any) -> int:
+    """Pack the coefficients of :func:`declared_bound` for :func:`declared_bound_kernel`.
+
+    Seven rows, each the product :func:`uncertainty_bound` forms before multiplying by a
+    velocity (the same expressions, so the same values): ``dm``, ``dm d^2 + dI I``, the
+    friction factor and it times ``R^2``, the two disturbance terms and ``dm |d|`` (zero for
+    the paper model, whose ``Cbar`` is zero).
+    """
+    p = ctrl.model.params
+    dm = ctrl.mass_uncertainty * p.mass
+    d = p.com_offset
+    rw, R = p.wheel_radius, p.half_track
+    friction = 2.0 * ctrl.friction_bound / rw**2
+    coriolis = dm * np.abs(d) if ctrl.model.model == "physical" else 0.0 * dm
+    return b.params(
+        dm,
+        ctrl.inertia_uncertainty * p.inertia + dm * d**2,
+        friction,
+        friction * R**2,
+        2.0 * ctrl.disturbance_bound / rw,
+        2.0 * R * ctrl.disturbance_bound / rw,
+        coriolis,
+    )
+
+
 def relative_mass_error(
     model: Platform, mass_uncertainty: float | np.ndarray, inertia_uncertainty: float | np.ndarray
 ) -> np.ndarray:
@@ -302,3 +330,76 @@ class RobustDamping(TorqueController):
         damping = _col(self.kappa) * rho**2 * V_err / mu_hat
         tau = self.model.inverse_dynamics(q, V, V_c_dot + _col(self.k4) * V_err + damping)
         return TorqueOutput(tau, V_c, np.zeros((*tau.shape[:-1], 0)))
+
+    # ------------------------------------------------------------------ compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> RobustDamping:
+        """Random gains and bounds for n robots, a random law and model, for the form tests."""
+        from nonholo.controllers.velocity_gain import VelocityGain
+
+        return cls(
+            VelocityGain.example(rng, n), Platform.example(rng, n),
+            k4=rng.uniform(2, 20, n), kappa=rng.uniform(0.1, 5, n),
+            mass_uncertainty=rng.uniform(0, 0.5, n), inertia_uncertainty=rng.uniform(0, 0.5, n),
+            friction_bound=rng.uniform(0, 0.2, n), disturbance_bound=rng.uniform(0, 3, n),
+        )  # fmt: skip
+
+    def compile_output(self, b: Builder) -> Callable[[str, int, int, int], None] | None:
+        """Compiled twin of :meth:`output`: ``emit(t, x, ref, out)`` writes ``tau, V_c``.
+
+        None when the velocity law or the model has no compiled form, or when a subclass
+        overrides :meth:`bound` without it (the numpy path runs).
+        """
+        rate = compiled_method(self.kinematic, "compile_command_rate", "command_rate")
+        inverse = compiled_method(self.model, "compile_inverse_dynamics", "inverse_dynamics")
+        own = compiled_method(self, "compile_output", "output", "bound")
+        if rate is None or inverse is None or own is None:
+            return None
+        emit_rate = rate(b, self.model.com_offset)
+        emit_inverse = inverse(b)
+        mu = self.model.reduced_mass_matrix(np.zeros(3))  # Mbar_hat, as output
+        gains = b.params(self.k4, self.kappa, mu[..., 0, 0], mu[..., 1, 1])
+        bound = pack_declared_bound(b, self)
+        s = b.scratch(4)  # V_c, then V_c_dot overwritten by the commanded acceleration
+
+        def emit(t: str, x: int, ref: int, out: int) -> None:
+            emit_rate(t, x, x + 3, ref, s)
+            b.call(_damped_acceleration, x + 3, s, gains, bound)
+            emit_inverse(x, x + 3, s + 2, out)
+            b.call(copy2, s, out + 2)
+
+        return emit
+
+
+# ---------------------------------------------------------------------- compiled forms
+# Rows of pack_declared_bound, relative to its first row.
+_B_DM, _B_DI, _B_F, _B_FR2, _B_D1, _B_D2, _B_MD = range(7)
+
+
+@kernel
+def declared_bound_kernel(W, j, V, V_c_dot, pb):
+    """``uncertainty_bound`` of robot j: ``(rho1, rho2)`` from the rows of pack_declared_bound."""
+    v, w = W[V, j], W[V + 1, j]
+    rho1 = W[pb + _B_DM, j] * abs(W[V_c_dot, j]) + W[pb + _B_F, j] * abs(v) + W[pb + _B_D1, j]
+    rho2 = (
+        W[pb + _B_DI, j] * abs(W[V_c_dot + 1, j])
+        + W[pb + _B_FR2, j] * abs(w)
+        + W[pb + _B_D2, j]
+    )
+    md = W[pb + _B_MD, j]  # Cbar V = m d (-w^2, v w); zero for the paper model
+    return rho1 + md * w * w, rho2 + md * abs(v * w)
+
+
+@kernel
+def _damped_acceleration(W, j, V, s, g, pb):
+    """``V_c_dot + k4 V~ + kappa rho^2 V~ / mu_hat`` into rows ``s + 2, s + 3``.
+
+    V_c at ``s``, V_c_dot at ``s + 2``; ``g``: k4, kappa, mu_hat (2 rows).
+    """
+    k4, kappa = W[g, j], W[g + 1, j]
+    e1, e2 = W[s, j] - W[V, j], W[s + 1, j] - W[V + 1, j]  # V~ = V_c - V
+    rho1, rho2 = declared_bound_kernel(W, j, V, s + 2, pb)
+    damping1 = kappa * (rho1 * rho1) * e1 / W[g + 2, j]  # kappa rho^2 V~ / mu_hat
+    damping2 = kappa * (rho2 * rho2) * e2 / W[g + 3, j]
+    W[s + 2, j] = W[s + 2, j] + k4 * e1 + damping1
+    W[s + 3, j] = W[s + 3, j] + k4 * e2 + damping2

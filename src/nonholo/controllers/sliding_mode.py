@@ -69,6 +69,7 @@ References
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,8 +85,12 @@ from nonholo.controllers.robust_damping import (
     _col,
     check_bounds,
     declared_bound,
+    declared_bound_kernel,
+    pack_declared_bound,
     relative_mass_error,
 )
+from nonholo.kernels.builder import Builder, compiled_method, copy2
+from nonholo.kernels.jit import kernel
 from nonholo.models.platform import Platform
 from nonholo.references.base import RefSample
 
@@ -179,3 +184,65 @@ class SlidingMode(TorqueController):
         V_dot = V_c_dot + _col(self.k4) * s + switching / self._mu_hat()
         tau = self.model.inverse_dynamics(q, V, V_dot)
         return TorqueOutput(tau, V_c, np.zeros((*tau.shape[:-1], 0)))
+
+    # ------------------------------------------------------------------ compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> SlidingMode:
+        """Random gains, layers and bounds for n robots, a random law and model (form tests)."""
+        from nonholo.controllers.velocity_gain import VelocityGain
+
+        return cls(
+            VelocityGain.example(rng, n), Platform.example(rng, n),
+            k4=rng.uniform(0, 20, n), eta=rng.uniform(0.1, 5, n),
+            boundary_layer=rng.uniform(0.2, 3, n),  # many robots inside the layer, many out
+            mass_uncertainty=rng.uniform(0, 0.5, n), inertia_uncertainty=rng.uniform(0, 0.5, n),
+            friction_bound=rng.uniform(0, 0.2, n), disturbance_bound=rng.uniform(0, 3, n),
+        )  # fmt: skip
+
+    def compile_output(self, b: Builder) -> Callable[[str, int, int, int], None] | None:
+        """Compiled twin of :meth:`output`: ``emit(t, x, ref, out)`` writes ``tau, V_c``.
+
+        None when the velocity law or the model has no compiled form, or when a subclass
+        overrides :meth:`switching_gain` or ``_mu_hat`` without it (the numpy path runs).
+        """
+        rate = compiled_method(self.kinematic, "compile_command_rate", "command_rate")
+        inverse = compiled_method(self.model, "compile_inverse_dynamics", "inverse_dynamics")
+        own = compiled_method(self, "compile_output", "output", "switching_gain", "_mu_hat")
+        if rate is None or inverse is None or own is None:
+            return None
+        emit_rate = rate(b, self.model.com_offset)
+        emit_inverse = inverse(b)
+        mu = self._mu_hat()
+        gains = b.params(self.k4, self.eta, self.boundary_layer, mu[..., 0], mu[..., 1])
+        bound = pack_declared_bound(b, self)
+        s = b.scratch(4)  # V_c, then V_c_dot overwritten by the commanded acceleration
+
+        def emit(t: str, x: int, ref: int, out: int) -> None:
+            emit_rate(t, x, x + 3, ref, s)
+            b.call(_sliding_acceleration, x + 3, s, gains, bound)
+            emit_inverse(x, x + 3, s + 2, out)
+            b.call(copy2, s, out + 2)
+
+        return emit
+
+
+# ---------------------------------------------------------------------- compiled form
+@kernel
+def _sat(a):
+    """``np.clip(a, -1, 1)`` (a nan stays nan)."""
+    return -1.0 if a < -1.0 else 1.0 if a > 1.0 else a
+
+
+@kernel
+def _sliding_acceleration(W, j, V, s, g, pb):
+    """``V_c_dot + k4 s + K sat(s / phi) / mu_hat`` into rows ``s + 2, s + 3``.
+
+    V_c at ``s``, V_c_dot at ``s + 2``; ``g``: k4, eta, phi, mu_hat (2 rows).
+    """
+    k4, eta, phi, mu1, mu2 = W[g, j], W[g + 1, j], W[g + 2, j], W[g + 3, j], W[g + 4, j]
+    s1, s2 = W[s, j] - W[V, j], W[s + 1, j] - W[V + 1, j]  # s = V_c - V
+    rho1, rho2 = declared_bound_kernel(W, j, V, s + 2, pb)
+    switching1 = (rho1 + eta * mu1) * _sat(s1 / phi)  # K_i = rho_i + eta mu_hat_i
+    switching2 = (rho2 + eta * mu2) * _sat(s2 / phi)
+    W[s + 2, j] = W[s + 2, j] + k4 * s1 + switching1 / mu1
+    W[s + 3, j] = W[s + 3, j] + k4 * s2 + switching2 / mu2
