@@ -69,6 +69,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -76,9 +77,13 @@ import numpy as np
 
 from nonholo._validation import positive_number
 from nonholo.controllers.base import KinematicController, TorqueController, TorqueOutput
-from nonholo.models.platform import Platform
+from nonholo.kernels.builder import Builder, compiled_method
+from nonholo.kernels.jit import kernel
+from nonholo.kernels.mathlib import sincos
+from nonholo.models.params import PlatformParams
+from nonholo.models.platform import MODELS, Platform
 from nonholo.references.base import Reference, RefSample
-from nonholo.tracking import _error_rate, tracking_error
+from nonholo.tracking import _error_rate, error_rate_kernel, tracking_error, tracking_error_kernel
 
 __all__ = [
     "GainSchedule",
@@ -308,6 +313,16 @@ class GainSchedule:
         d_dw = dr * ((1 - s) * (t01 - t00) + s * (t11 - t10))
         return value, d_dv, d_dw
 
+    def compile_table(self, b: Builder, table: np.ndarray) -> tuple[str, str, str]:
+        """Pass the grid and a table of designs to the compiled loop (:func:`schedule_cell`).
+
+        Returns the names of the ``v_r`` grid, the ``w_r`` grid and the table flattened to
+        ``(n_v * n_w * m,)``, ``m`` entries per grid point in C order (``table[i, j].ravel()``).
+        """
+        n_v, n_w = self.shape
+        flat = np.asarray(table, dtype=float).reshape(n_v * n_w, -1).ravel()
+        return b.array(np.asarray(self.v_r)), b.array(np.asarray(self.w_r)), b.array(flat)
+
 
 PAPER_CIRCLE = GainSchedule.point(2.5, 1.0)  # the paper's V_r, Section 5
 
@@ -460,6 +475,47 @@ class LQRTracking(KinematicController):
         V_c = np.stack([v_r * c3, w_r + 0 * c3], -1) - _matvec(K, e)
         V_ff_dot = np.stack([vd_r * c3 - v_r * s3 * e_dot[..., 2], wd_r + 0 * c3], -1)
         return V_c, V_ff_dot - _matvec(K_dot, e) - _matvec(K, e_dot)
+
+    # ------------------------------------------------------------------ compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> LQRTracking:
+        """Random weights and a random schedule (one point, or a grid the tests leave), for the
+        form tests (the weights are shared by the batch: the design is one per grid point)."""
+        if rng.uniform() < 0.3:
+            schedule = GainSchedule.point(rng.uniform(0.5, 3), rng.uniform(-1, 1))
+        else:
+            schedule = GainSchedule.from_range(
+                (1.0, 2.5), (-0.6, 0.5), n_v=int(rng.integers(2, 4)), n_w=int(rng.integers(2, 4))
+            )
+        return cls(tuple(rng.uniform(0.5, 3, 3)), tuple(rng.uniform(0.5, 3, 2)), schedule)
+
+    def _compile(self, b: Builder, com_offset: float | np.ndarray) -> tuple[int, str, str, str]:
+        """Pack ``shift = -com_offset`` (axle-midpoint errors); pass the grid and the gains."""
+        p = b.params(-np.asarray(com_offset, dtype=float))
+        return (p, *self.schedule.compile_table(b, self.gains))
+
+    def compile_command(
+        self, b: Builder, com_offset: float | np.ndarray
+    ) -> Callable[[str, int, int, int], None]:
+        """Compiled twin of :meth:`command`: ``emit(t, q, ref, out)`` writes ``V_c`` (2 rows)."""
+        p, gv, gw, table = self._compile(b, com_offset)
+
+        def emit(t: str, q: int, ref: int, out: int) -> None:
+            b.call(_lqr_command, q, ref, p, out, gv, gw, table)
+
+        return emit
+
+    def compile_command_rate(
+        self, b: Builder, com_offset: float | np.ndarray
+    ) -> Callable[[str, int, int, int, int], None]:
+        """Compiled twin of :meth:`command_rate`: ``emit(t, q, V, ref, out)`` writes
+        ``(v_c, w_c, v_c_dot, w_c_dot)`` (4 rows)."""
+        p, gv, gw, table = self._compile(b, com_offset)
+
+        def emit(t: str, q: int, V: int, ref: int, out: int) -> None:
+            b.call(_lqr_command_rate, q, V, ref, p, out, gv, gw, table)
+
+        return emit
 
 
 # ---------------------------------------------------------------------- H-infinity
@@ -777,3 +833,169 @@ class HInfTracking(TorqueController):
         z_dot = _matvec(Ak, z) + _matvec(Bk, y)
         tau = self.model.inverse_dynamics(q, V_ff, V_ff_dot) + u
         return TorqueOutput(tau, V_ff, z_dot)
+
+    # ------------------------------------------------------------------ compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> HInfTracking:
+        """A random scalar model, weights and schedule (the design needs one model), for the
+        form tests."""
+        model = Platform(
+            PlatformParams(
+                mass=rng.uniform(5, 15), inertia=rng.uniform(3, 8),
+                com_offset=rng.uniform(0, 0.4), wheel_radius=rng.uniform(0.1, 2),
+                half_track=rng.uniform(0.2, 0.8), friction=rng.uniform(0, 0.5),
+                coulomb=rng.choice([0.0, rng.uniform(0, 1)]), coulomb_width=rng.uniform(0.05, 1),
+            ),
+            model=str(rng.choice(MODELS)),
+        )  # fmt: skip
+        if rng.uniform() < 0.3:
+            schedule = GainSchedule.point(rng.uniform(0.5, 3), rng.uniform(-1, 1))
+        else:
+            schedule = GainSchedule.from_range((1.0, 2.5), (-0.6, 0.5), n_v=2, n_w=2)
+        return cls(
+            model, tuple(rng.uniform(0.5, 2, 3)), rng.uniform(0.05, 0.2), schedule=schedule
+        )
+
+    def compile_output(self, b: Builder) -> Callable[[str, int, int, int], None] | None:
+        """Compiled twin of :meth:`output`: ``emit(t, x, ref, out)`` writes ``tau, V_c, z_dot``.
+
+        None when the model has no compiled inverse dynamics (the numpy path runs).
+        """
+        inverse = compiled_method(self.model, "compile_inverse_dynamics", "inverse_dynamics")
+        if inverse is None:
+            return None
+        emit_inverse = inverse(b)
+        p = b.params(-np.asarray(self.model.com_offset, dtype=float))
+        table = np.concatenate(
+            [getattr(self, f"_K{n}").reshape(*self.schedule.shape, -1) for n in "ABCD"], axis=-1
+        )
+        gv, gw, tab = self.schedule.compile_table(b, table)
+        s = b.scratch(9)  # V_ff, V_ff_dot, y
+
+        def emit(t: str, x: int, ref: int, out: int) -> None:
+            b.call(_hinf_feedforward, x, x + 3, ref, p, s)
+            emit_inverse(x, s, s + 2, out)
+            b.call(_hinf_feedback, x + 5, ref, s, out, gv, gw, tab)
+
+        return emit
+
+
+# ---------------------------------------------------------------------- compiled forms
+@kernel
+def schedule_cell(grid, x):
+    """``_cell`` of one value: ``(i, i + 1, s, ds/dx)`` on a grid (a shared array)."""
+    n = grid.shape[0]
+    if n == 1:
+        return 0, 0, 0.0, 0.0
+    xc = min(max(x, grid[0]), grid[n - 1])
+    i = 0
+    for k in range(1, n - 1):  # searchsorted(grid, xc, "right") - 1, clipped to [0, n - 2]
+        if grid[k] <= xc:
+            i = k
+    h = grid[i + 1] - grid[i]
+    inside = (x >= grid[0]) & (x <= grid[n - 1])
+    return i, i + 1, (xc - grid[i]) / h, 1.0 / h if inside else 0.0
+
+
+@kernel
+def schedule_entry(table, n_w, m, k, i0, i1, s, ds, j0, j1, r, dr):
+    """Entry k of :meth:`GainSchedule.interpolate` (``m`` entries per grid point):
+    ``(value, d_dv, d_dw)``."""
+    t00, t10 = table[(i0 * n_w + j0) * m + k], table[(i1 * n_w + j0) * m + k]
+    t01, t11 = table[(i0 * n_w + j1) * m + k], table[(i1 * n_w + j1) * m + k]
+    value = (1 - s) * (1 - r) * t00 + s * (1 - r) * t10 + (1 - s) * r * t01 + s * r * t11
+    d_dv = ds * ((1 - r) * (t10 - t00) + r * (t11 - t01))
+    d_dw = dr * ((1 - s) * (t01 - t00) + s * (t11 - t10))
+    return value, d_dv, d_dw
+
+
+@kernel
+def _lqr_gain_times(W, j, ref, gv, gw, table, e1, e2, e3, f1, f2, f3):
+    """``(K e, K f, K_dot e)`` of robot j's scheduled gain (K_dot along ``dV_r``)."""
+    i0, i1, s, ds = schedule_cell(gv, W[ref + 5, j])
+    j0, j1, r, dr = schedule_cell(gw, W[ref + 6, j])
+    n_w = gw.shape[0]
+    vd_r, wd_r = W[ref + 7, j], W[ref + 8, j]
+    Ke0 = Ke1 = Kf0 = Kf1 = Kde0 = Kde1 = 0.0
+    for row in range(2):
+        ke = kf = kde = 0.0
+        for col in range(3):
+            K, dK_dv, dK_dw = schedule_entry(
+                table, n_w, 6, 3 * row + col, i0, i1, s, ds, j0, j1, r, dr
+            )
+            e = e1 if col == 0 else e2 if col == 1 else e3
+            f = f1 if col == 0 else f2 if col == 1 else f3
+            ke += K * e
+            kf += K * f
+            kde += (dK_dv * vd_r + dK_dw * wd_r) * e
+        if row == 0:
+            Ke0, Kf0, Kde0 = ke, kf, kde
+        else:
+            Ke1, Kf1, Kde1 = ke, kf, kde
+    return Ke0, Ke1, Kf0, Kf1, Kde0, Kde1
+
+
+@kernel
+def _lqr_command(W, j, q, ref, p, out, gv, gw, table):
+    """``LQRTracking.command`` of robot j: ``V_ff - K(V_r) e``."""
+    e1, e2, e3 = tracking_error_kernel(W, j, q, ref, W[p, j])
+    c3, _ = sincos(e3)
+    Ke0, Ke1, _, _, _, _ = _lqr_gain_times(W, j, ref, gv, gw, table, e1, e2, e3, 0.0, 0.0, 0.0)
+    W[out, j] = W[ref + 5, j] * c3 - Ke0  # LQR on the linearised Eq. (13)
+    W[out + 1, j] = W[ref + 6, j] - Ke1
+
+
+@kernel
+def _lqr_command_rate(W, j, q, V, ref, p, out, gv, gw, table):
+    """``LQRTracking.command_rate`` of robot j: ``V_c`` and its derivative along Eq. (13)."""
+    e1, e2, e3 = tracking_error_kernel(W, j, q, ref, W[p, j])
+    c3, s3 = sincos(e3)
+    v_r, w_r, vd_r, wd_r = W[ref + 5, j], W[ref + 6, j], W[ref + 7, j], W[ref + 8, j]
+    e1d, e2d, e3d = error_rate_kernel(e1, e2, c3, s3, W[V, j], W[V + 1, j], v_r, w_r, 0.0)  # (13)
+    Ke0, Ke1, Kf0, Kf1, Kde0, Kde1 = _lqr_gain_times(
+        W, j, ref, gv, gw, table, e1, e2, e3, e1d, e2d, e3d
+    )
+    W[out, j] = v_r * c3 - Ke0
+    W[out + 1, j] = w_r - Ke1
+    W[out + 2, j] = vd_r * c3 - v_r * s3 * e3d - Kde0 - Kf0
+    W[out + 3, j] = wd_r - Kde1 - Kf1
+
+
+@kernel
+def _hinf_feedforward(W, j, q, V, ref, p, s):
+    """``V_ff``, ``V_ff_dot`` and ``y = (e, V - V_ff)`` of robot j into rows ``s .. s + 8``."""
+    e1, e2, e3 = tracking_error_kernel(W, j, q, ref, W[p, j])  # Eq. (12), axle midpoints
+    c3, s3 = sincos(e3)
+    v_r, w_r = W[ref + 5, j], W[ref + 6, j]
+    e3_dot = w_r - W[V + 1, j]  # Eq. (13), row 3
+    W[s, j], W[s + 1, j] = v_r * c3, w_r
+    W[s + 2, j], W[s + 3, j] = W[ref + 7, j] * c3 - v_r * s3 * e3_dot, W[ref + 8, j]
+    W[s + 4, j], W[s + 5, j], W[s + 6, j] = e1, e2, e3
+    W[s + 7, j], W[s + 8, j] = W[V, j] - v_r * c3, W[V + 1, j] - w_r
+
+
+@kernel
+def _hinf_feedback(W, j, z, ref, s, out, gv, gw, table):
+    """``tau += C_k z + D_k y``, ``V_c = V_ff``, ``z_dot = A_k z + B_k y`` of robot j.
+
+    The table holds ``(A_k, B_k, C_k, D_k)`` flattened, 70 entries per grid point.
+    """
+    i0, i1, a, da = schedule_cell(gv, W[ref + 5, j])
+    j0, j1, r, dr = schedule_cell(gw, W[ref + 6, j])
+    n_w = gw.shape[0]
+    for row in range(7):  # rows 0-4: A_k z + B_k y (z_dot); 5-6: C_k z + D_k y (u)
+        first = 5 * row if row < 5 else 50 + 5 * (row - 5)  # C_k at 50, D_k at 60
+        fz = 0.0
+        for col in range(5):
+            K, _, _ = schedule_entry(table, n_w, 70, first + col, i0, i1, a, da, j0, j1, r, dr)
+            fz += K * W[z + col, j]
+        first_y = first + 25 if row < 5 else first + 10  # B_k at 25, D_k at 60
+        fy = 0.0
+        for col in range(5):
+            K, _, _ = schedule_entry(table, n_w, 70, first_y + col, i0, i1, a, da, j0, j1, r, dr)
+            fy += K * W[s + 4 + col, j]
+        if row < 5:
+            W[out + 4 + row, j] = fz + fy
+        else:
+            W[out + row - 5, j] = W[out + row - 5, j] + (fz + fy)
+    W[out + 2, j], W[out + 3, j] = W[s, j], W[s + 1, j]
