@@ -96,6 +96,10 @@ def _forms(obj: Any, s: dict[str, np.ndarray], name: str) -> tuple[list[str], np
         out = obj.applied_torque(t, s["q"], s["V"], s["tau"])
         emit = obj.compile_applied_torque
         return ["q", "V", "tau"], out, lambda b: _adapt(emit(b), "applied")
+    if name == "compile_frenet":  # a path's Serret-Frenet errors of the pose q
+        s_, y, te, g = obj.frenet(s["q"][:, :2], s["q"][:, 2])
+        out = np.column_stack([s_, y, te, g.curvature, g.curvature_rate])
+        return ["q"], out, lambda b: _adapt(obj.compile_frenet(b), "frenet")
     raise AssertionError(f"{type(obj).__name__}.{name}: no numpy twin known to this test")
 
 
@@ -111,6 +115,8 @@ def _adapt(emit: Any, kind: str) -> Any:
         return lambda t, x, ref, out: emit(t, x, x + 5, out) if kind == "rate5" else emit(
             t, x, x + 3, out
         )
+    if kind == "frenet":
+        return lambda t, x, ref, out: emit(x, out)
     if kind == "inv":
         return lambda t, x, ref, out: emit(x, x + 3, x + 5, out)
     return lambda t, x, ref, out: emit(t, x, x + 5, out)

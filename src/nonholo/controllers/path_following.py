@@ -68,8 +68,18 @@ import numpy as np
 
 from nonholo._validation import as_param, check_param, set_positive_params
 from nonholo.controllers.base import KinematicController
+from nonholo.kernels.builder import Builder, NotCompilable, compiled_method
+from nonholo.kernels.jit import kernel
+from nonholo.kernels.mathlib import sincos
 from nonholo.references.base import Reference, RefSample
-from nonholo.references.paths import Path, PathReference, PathSample
+from nonholo.references.paths import (
+    CirclePath,
+    LinePath,
+    Path,
+    PathReference,
+    PathSample,
+    SplinePath,
+)
 
 __all__ = ["PathFollowing"]
 
@@ -265,3 +275,129 @@ class PathFollowing(KinematicController):
         w_c, w_c_dot = t1 - t2 - t3, t1_dot - t2_dot - t3_dot
         v_c, w_c, v_c_dot, w_c_dot = np.broadcast_arrays(v, w_c, v_dot, w_c_dot)
         return np.stack([v_c, w_c], axis=-1), np.stack([v_c_dot, w_c_dot], axis=-1)
+
+    # ---------------------------------------------------------------- compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> PathFollowing:
+        """A small random path (line, circle or spline) and random per-robot speed and gains."""
+        kind = (LinePath, CirclePath, SplinePath)[int(rng.integers(3))]
+        return cls(
+            kind.example(rng, n), rng.uniform(0.5, 2, n), rng.uniform(0.5, 2, n),
+            rng.uniform(1, 3, n),
+        )  # fmt: skip
+
+    def _compile(
+        self, b: Builder, com_offset: float | np.ndarray
+    ) -> tuple[Callable[[int, int], None], int, int]:
+        """The path's compiled Frenet errors, the packed ``(d, v, k2, k3)`` and 8 scratch rows
+        (the axle-midpoint pose, then ``s, y, theta_e, kappa, kappa_s``)."""
+        if callable(self.speed):
+            raise NotCompilable("PathFollowing with a speed profile has no compiled form")
+        frenet = compiled_method(self.path, "compile_frenet", "project", "evaluate")
+        if frenet is None:
+            raise NotCompilable(f"path {type(self.path).__name__} has no compiled form")
+        p = b.params(com_offset, self.speed, self.k2, self.k3)
+        return frenet(b), p, b.scratch(8)
+
+    def compile_command(
+        self, b: Builder, com_offset: float | np.ndarray
+    ) -> Callable[[str, int, int, int], None]:
+        """Compiled twin of :meth:`command`: ``emit(t, q, ref, out)`` writes ``V_c`` (2 rows).
+
+        Raises :class:`~nonholo.kernels.builder.NotCompilable` for a speed profile or a path
+        without a compiled form (the numpy path runs).
+        """
+        frenet, p, s = self._compile(b, com_offset)
+
+        def emit(t: str, q: int, ref: int, out: int) -> None:
+            b.call(_axle_pose, q, p, s)
+            frenet(s, s + 3)
+            b.call(_pf_command, s + 3, p, out)
+
+        return emit
+
+    def compile_command_rate(
+        self, b: Builder, com_offset: float | np.ndarray
+    ) -> Callable[[str, int, int, int, int], None]:
+        """Compiled twin of :meth:`command_rate`: ``emit(t, q, V, ref, out)`` writes
+        ``(v_c, w_c, v_c_dot, w_c_dot)`` (4 rows); raises as :meth:`compile_command`."""
+        frenet, p, s = self._compile(b, com_offset)
+
+        def emit(t: str, q: int, V: int, ref: int, out: int) -> None:
+            b.call(_axle_pose, q, p, s)
+            frenet(s, s + 3)
+            b.call(_pf_command_rate, s + 3, V, p, out)
+
+        return emit
+
+
+# ---------------------------------------------------------------------- compiled form
+# Rows of PathFollowing._compile: com_offset, speed, k2, k3.
+@kernel
+def _axle_pose(W, j, q, p, out):
+    """The axle midpoint's pose of robot j into rows ``out .. out + 2``."""
+    c, sn = sincos(W[q + 2, j])
+    W[out, j] = W[q, j] - c * W[p, j]
+    W[out + 1, j] = W[q + 1, j] - sn * W[p, j]
+    W[out + 2, j] = W[q + 2, j]
+
+
+@kernel
+def _sinc_kernel(x):
+    """``_sinc`` of one value: ``np.sinc(x / pi)``, by numpy's formula."""
+    y = np.pi * (x / np.pi)
+    y = np.pi * 1.0e-20 if y == 0 else y
+    _, s = sincos(y)
+    return s / y
+
+
+@kernel
+def _sinc_rate_kernel(x):
+    """``_sinc_rate`` of one value."""
+    if abs(x) < 1e-2:
+        return -x / 3 + x**3 / 30 - x**5 / 840
+    c, s = sincos(x)
+    return (x * c - s) / x**2
+
+
+@kernel
+def _pf_command(W, j, f, p, out):
+    """``PathFollowing.command`` of robot j from the Frenet rows ``s, y, theta_e, kappa``."""
+    v, k2, k3 = W[p + 1, j], W[p + 2, j], W[p + 3, j]
+    y, te, kappa = W[f + 1, j], W[f + 2, j], W[f + 3, j]
+    c, _ = sincos(te)
+    W[out, j] = v
+    W[out + 1, j] = (
+        v * kappa * c / (1 - kappa * y)  # the path's own turn rate
+        - k2 * v * y * _sinc_kernel(te)
+        - k3 * abs(v) * te
+    )
+
+
+@kernel
+def _pf_command_rate(W, j, f, V, p, out):
+    """``PathFollowing.command_rate`` of robot j (constant speed: ``v_dot = 0``)."""
+    v, k2, k3 = W[p + 1, j], W[p + 2, j], W[p + 3, j]
+    v_dot = 0.0
+    y, te, kappa, kappa_s = W[f + 1, j], W[f + 2, j], W[f + 3, j], W[f + 4, j]
+    v_m, w_m = W[V, j], W[V + 1, j]  # measured: the Frenet errors move with them
+    c, sn = sincos(te)
+    D = 1 - kappa * y
+    s_dot = v_m * c / D
+    y_dot = v_m * sn
+    te_dot = w_m - kappa * s_dot
+    kappa_dot = kappa_s * s_dot
+    D_dot = -(kappa_dot * y + kappa * y_dot)
+    sc, sc_dot = _sinc_kernel(te), _sinc_rate_kernel(te)
+    sign = np.sign(v)
+
+    t1 = v * kappa * c / D
+    t1_dot = (v_dot * kappa * c + v * kappa_dot * c - v * kappa * sn * te_dot) / D - (
+        t1 * D_dot / D
+    )
+    t2 = k2 * v * y * sc
+    t2_dot = k2 * (v_dot * y * sc + v * y_dot * sc + v * y * sc_dot * te_dot)
+    t3 = k3 * abs(v) * te
+    t3_dot = k3 * (sign * v_dot * te + abs(v) * te_dot)
+    W[out, j], W[out + 1, j] = v, t1 - t2 - t3
+    W[out + 2, j], W[out + 3, j] = v_dot, t1_dot - t2_dot - t3_dot

@@ -25,16 +25,19 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from nonholo._validation import as_param, check_param, check_vector
+from nonholo.kernels.builder import Builder
+from nonholo.kernels.jit import kernel
+from nonholo.kernels.mathlib import sincos
 from nonholo.references.base import Reference, RefSample, offset_point
 from nonholo.references.waypoints import Waypoints
-from nonholo.tracking import wrap_angle
+from nonholo.tracking import wrap_angle, wrap_angle_kernel
 
 __all__ = [
     "CirclePath",
@@ -225,6 +228,26 @@ class LinePath(Path):
         p = _points_arg(p)
         return (p - np.asarray(self.start)) @ self.tangent
 
+    # -- compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> LinePath:
+        """A random line, for the form tests (a path is shared by the batch)."""
+        return cls(tuple(rng.uniform(-2, 2, 2)), rng.uniform(-4, 4))
+
+    def compile_frenet(self, b: Builder) -> Callable[[int, int], None]:
+        """Compiled twin of :meth:`frenet` (by :meth:`project` and :meth:`evaluate`).
+
+        ``emit(pose, out)``: from the pose ``(x, y, theta)`` at ``pose``, writes ``s, y,
+        theta_e``, the curvature and its rate (5 rows at ``out``).
+        """
+        c, s = self.tangent
+        p = b.params(self.start[0], self.start[1], c, s, self.angle)
+
+        def emit(pose: int, out: int) -> None:
+            b.call(_line_frenet, pose, p, out)
+
+        return emit
+
 
 # ---------------------------------------------------------------------- circle
 @dataclass(frozen=True)
@@ -306,6 +329,25 @@ class CirclePath(Path):
             return self.radius * np.mod(u, 2 * np.pi)
         g = np.asarray(s_guess, dtype=float)
         return g + self.radius * wrap_angle(u - g / self.radius)
+
+    # -- compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> CirclePath:
+        """A random circle, for the form tests (a path is shared by the batch)."""
+        return cls(
+            tuple(rng.uniform(-1, 1, 2)), rng.uniform(0.5, 3), rng.uniform(-4, 4),
+            int(rng.choice([1, -1])),
+        )  # fmt: skip
+
+    def compile_frenet(self, b: Builder) -> Callable[[int, int], None]:
+        """Compiled twin of :meth:`frenet` (by :meth:`project` without a guess and
+        :meth:`evaluate`): ``emit(pose, out)`` as :meth:`LinePath.compile_frenet`."""
+        p = b.params(self.center[0], self.center[1], self.radius, self.start_angle, self.direction)
+
+        def emit(pose: int, out: int) -> None:
+            b.call(_circle_frenet, pose, p, out)
+
+        return emit
 
 
 # ---------------------------------------------------------------------- spline
@@ -602,6 +644,50 @@ class SplinePath(Path):
         t = np.where(np.isnan(t), 0.0, t)
         return s, self._sample_at(s, t)
 
+    # -- compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> SplinePath:
+        """A small random spline (4-5 waypoints marching right), for the form tests."""
+        m = int(rng.integers(4, 6))
+        x = np.cumsum(rng.uniform(1.0, 2.0, m)) - 4.0
+        return cls(tuple(zip(x.tolist(), rng.uniform(-1.5, 1.5, m).tolist(), strict=True)))
+
+    def spline_tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(breaks, coef)``: the position spline as a piecewise quintic for the kernels.
+
+        ``breaks`` are the spline's distinct knots; on ``[breaks[i], breaks[i + 1])`` the
+        position is ``sum_m coef[i, m] (t - breaks[i])**m`` (coef (n, 6, 2): the Taylor
+        coefficients of the B-spline at the interval's start), what the B-spline is exactly.
+        """
+        pos = self._tab.ref._spline[0]
+        breaks = np.unique(pos.t)
+        coef = np.array(
+            [[pos(x, nu=m) / math.factorial(m) for m in range(6)] for x in breaks[:-1]]
+        )
+        return breaks, coef
+
+    def compile_frenet(self, b: Builder) -> Callable[[int, int], None]:
+        """Compiled twin of :meth:`frenet` without ``s_guess`` (the global search of
+        :meth:`project`, then :meth:`closest`): ``emit(pose, out)`` as
+        :meth:`LinePath.compile_frenet`. The tables are shared arrays (:func:`_spline_frenet`).
+        """
+        tab, ref = self._tab, self._tab.ref
+        breaks, coef = self.spline_tables()
+        ends = np.array(
+            [tab.T, self.length, *tab.p0, *tab.pL, *tab.T0, *tab.TL, tab.th0, tab.thL],
+            dtype=float,
+        )
+        names = (
+            b.array(tab.t), b.array(tab.s), b.array(tab.p[:, 0]), b.array(tab.p[:, 1]),
+            b.array(breaks), b.array(coef.ravel()), b.array(ref._grid),
+            b.array(ref._heading_grid), b.array(ends),
+        )  # fmt: skip
+
+        def emit(pose: int, out: int) -> None:
+            b.call(_spline_frenet, pose, out, *names)
+
+        return emit
+
 
 def _length(name: str, value: Any) -> float:
     if isinstance(value, bool):
@@ -769,3 +855,219 @@ def path_reference(
             raise ValueError("points is required for shape 'waypoints'")
         path = SplinePath(points)
     return PathReference(path, speed)
+
+
+# ---------------------------------------------------------------------- compiled forms
+@kernel
+def _frenet_at(W, j, pose, out, px, py, hp, kappa, kappa_s, s):
+    """:meth:`Path.frenet` from the closest point: ``s, y, theta_e, kappa, kappa_s`` to out."""
+    c, sn = sincos(hp)
+    rx, ry = W[pose, j] - px, W[pose + 1, j] - py
+    W[out, j] = s
+    W[out + 1, j] = -rx * sn + ry * c  # along N = (-sin, cos)
+    W[out + 2, j] = wrap_angle_kernel(W[pose + 2, j] - hp)
+    W[out + 3, j], W[out + 4, j] = kappa, kappa_s
+
+
+@kernel
+def _line_frenet(W, j, pose, p, out):
+    """``LinePath.frenet`` of robot j (rows of p: start x, y, cos, sin of the angle, angle)."""
+    x0, y0, c, sn = W[p, j], W[p + 1, j], W[p + 2, j], W[p + 3, j]
+    s = (W[pose, j] - x0) * c + (W[pose + 1, j] - y0) * sn  # project
+    _frenet_at(W, j, pose, out, x0 + s * c, y0 + s * sn, W[p + 4, j], 0.0, 0.0, s)
+
+
+@kernel
+def _circle_frenet(W, j, pose, p, out):
+    """``CirclePath.frenet`` of robot j (rows of p: centre x, y, radius, start angle,
+    direction)."""
+    cx, cy, R, phi0, dr = W[p, j], W[p + 1, j], W[p + 2, j], W[p + 3, j], W[p + 4, j]
+    u = dr * (math.atan2(W[pose + 1, j] - cy, W[pose, j] - cx) - phi0)
+    s = R * (u % (2 * np.pi))  # project, no guess
+    phi = phi0 + dr * s / R  # evaluate
+    c, sn = sincos(phi)
+    _frenet_at(W, j, pose, out, cx + R * c, cy + R * sn, phi + dr * np.pi / 2, dr / R, 0.0, s)
+
+
+@kernel
+def _bisect_right(a, x):
+    """``np.searchsorted(a, x, side="right")`` of one value (a sorted)."""
+    lo, hi = 0, a.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if x < a[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+@kernel
+def _interp(x, xp, fp):
+    """``np.interp(x, xp, fp)`` of one value."""
+    n = xp.shape[0]
+    if x <= xp[0]:
+        return fp[0]
+    if x >= xp[n - 1]:
+        return fp[n - 1]
+    k = _bisect_right(xp, x) - 1
+    slope = (fp[k + 1] - fp[k]) / (xp[k + 1] - xp[k])
+    return slope * (x - xp[k]) + fp[k]
+
+
+@kernel
+def _spline_derivatives(t, breaks, coef):
+    """The position spline and its first three derivatives at t (Horner on the piece)."""
+    n = breaks.shape[0] - 1
+    i = min(max(_bisect_right(breaks, t) - 1, 0), n - 1)
+    h = t - breaks[i]
+    out0 = out1 = out2 = out3 = 0.0
+    x = y = xd = yd = xdd = ydd = xddd = yddd = 0.0
+    for dim in range(2):
+        base = i * 12 + dim
+        c0, c1, c2 = coef[base], coef[base + 2], coef[base + 4]
+        c3, c4, c5 = coef[base + 6], coef[base + 8], coef[base + 10]
+        out0 = c0 + h * (c1 + h * (c2 + h * (c3 + h * (c4 + h * c5))))
+        out1 = c1 + h * (2.0 * c2 + h * (3.0 * c3 + h * (4.0 * c4 + h * 5.0 * c5)))
+        out2 = 2.0 * c2 + h * (6.0 * c3 + h * (12.0 * c4 + h * 20.0 * c5))
+        out3 = 6.0 * c3 + h * (24.0 * c4 + h * 60.0 * c5)
+        if dim == 0:
+            x, xd, xdd, xddd = out0, out1, out2, out3
+        else:
+            y, yd, ydd, yddd = out0, out1, out2, out3
+    return x, y, xd, yd, xdd, ydd, xddd, yddd
+
+
+@kernel
+def _spline_sample(t, breaks, coef, hgrid, hval):
+    """``Waypoints.sample`` (axle midpoint) at t: ``(x, y, th, v, w, v_dot, w_dot)``."""
+    x, y, xd, yd, xdd, ydd, xddd, yddd = _spline_derivatives(t, breaks, coef)
+    v2 = xd**2 + yd**2  # flat_output_velocity, Eq. (11)
+    cross = xd * ydd - yd * xdd
+    dot = xd * xdd + yd * ydd
+    v = math.sqrt(v2)
+    w = cross / v2
+    v_dot = dot / v
+    w_dot = (xd * yddd - yd * xddd) / v2 - 2 * cross * dot / v2**2
+    th_grid = _interp(t, hgrid, hval)  # the dense unwrapped grid fixes the branch
+    th = th_grid + wrap_angle_kernel(math.atan2(yd, xd) - th_grid)
+    return x, y, th, v, w, v_dot, w_dot
+
+
+@kernel
+def _spline_speed(t, breaks, coef):
+    """``SplinePath._speed``: ``v_r`` of the spline at t."""
+    _, _, xd, yd, _, _, _, _ = _spline_derivatives(t, breaks, coef)
+    return math.sqrt(xd**2 + yd**2)
+
+
+@kernel
+def _spline_arc(t, t_tab, s_tab, breaks, coef):
+    """``SplinePath._arc``: table value plus 8-point Gauss-Legendre from the table node."""
+    j = min(max(_bisect_right(t_tab, t) - 1, 0), t_tab.shape[0] - 2)
+    a = t_tab[j]
+    half = 0.5 * (t - a)
+    acc = 0.0
+    for k in range(8):
+        acc += _spline_speed(a + half * (1.0 + _GL_X[k]), breaks, coef) * _GL_W[k]
+    return s_tab[j] + half * acc
+
+
+@kernel
+def _spline_refine(Px, Py, t0, lo, hi, T, breaks, coef, hgrid, hval):
+    """``SplinePath._refine`` of one point: safeguarded Newton on ``(p(t) - P) . p'(t)``.
+
+    It stops on its own convergence (the numpy form on the batch's: a converged point moves
+    by less than the tolerance while the others finish).
+    """
+    t = min(max(t0, lo), hi)
+    tol = 1e-15 * max(1.0, T)
+    for _ in range(_MAX_ITER):
+        x, y, th, v, w, v_dot, _ = _spline_sample(t, breaks, coef, hgrid, hval)
+        c, sn = sincos(th)
+        rx, ry = x - Px, y - Py
+        g = v * (rx * c + ry * sn)
+        # p'' = v_dot T + v w N, N = (-sin, cos)
+        gp = v**2 + v_dot * (rx * c + ry * sn) + v * w * (-rx * sn + ry * c)
+        if g < 0:
+            lo = t
+        if g > 0:
+            hi = t
+        t_new = t - g / gp
+        bad = (not (gp > 0)) | (not (t_new >= lo)) | (not (t_new <= hi))
+        if bad:
+            t_new = 0.5 * (lo + hi)
+        if g == 0:
+            t_new = t
+        done = (abs(t_new - t) <= tol) | (hi - lo <= tol)
+        t = t_new
+        if done:
+            break
+    return t
+
+
+@kernel
+def _spline_frenet(W, j, pose, out, t_tab, s_tab, px, py, breaks, coef, hgrid, hval, ends):
+    """``SplinePath.frenet`` of robot j without a guess: ``_global``, then ``closest``.
+
+    The grid's (at most) three smallest local minima of the distance are refined, the nearest
+    wins against the straight extensions (ends: T, length, p0, pL, T0, TL, th0, thL).
+    """
+    Px, Py = W[pose, j], W[pose + 1, j]
+    G = t_tab.shape[0]
+    T, L = ends[0], ends[1]
+    # the grid's local minima of the distance (pad inf at both ends), three smallest
+    i0 = i1 = i2 = -1
+    d0 = d1 = d2 = np.inf
+    prev = np.inf
+    cur = (Px - px[0]) ** 2 + (Py - py[0]) ** 2
+    for k in range(G):
+        nxt = (Px - px[k + 1]) ** 2 + (Py - py[k + 1]) ** 2 if k + 1 < G else np.inf
+        if (cur <= prev) & (cur <= nxt) & (cur < d2):
+            if cur < d0:
+                i2, d2, i1, d1, i0, d0 = i1, d1, i0, d0, k, cur
+            elif cur < d1:
+                i2, d2, i1, d1 = i1, d1, k, cur
+            else:
+                i2, d2 = k, cur
+        prev, cur = cur, nxt
+    t_best, d_best = 0.0, np.inf
+    for c in range(3):
+        i = i0 if c == 0 else i1 if c == 1 else i2
+        if i < 0:
+            continue
+        t_v = _spline_refine(
+            Px, Py, t_tab[i], t_tab[max(i - 1, 0)], t_tab[min(i + 1, G - 1)], T,
+            breaks, coef, hgrid, hval,
+        )  # fmt: skip
+        x, y, _, _, _, _, _ = _spline_sample(t_v, breaks, coef, hgrid, hval)
+        d = (x - Px) ** 2 + (y - Py) ** 2
+        if d < d_best:
+            t_best, d_best = t_v, d
+    s_best = _spline_arc(t_best, t_tab, s_tab, breaks, coef)
+    # the straight extensions before the start and after the end
+    p0x, p0y, pLx, pLy = ends[2], ends[3], ends[4], ends[5]
+    T0x, T0y, TLx, TLy = ends[6], ends[7], ends[8], ends[9]
+    s0 = min((Px - p0x) * T0x + (Py - p0y) * T0y, 0.0)
+    dist0 = (p0x + s0 * T0x - Px) ** 2 + (p0y + s0 * T0y - Py) ** 2
+    sL = max((Px - pLx) * TLx + (Py - pLy) * TLy, 0.0)
+    distL = (pLx + sL * TLx - Px) ** 2 + (pLy + sL * TLy - Py) ** 2
+    s_out, t_out = (s0, np.nan) if dist0 < d_best else (s_best, t_best)
+    d_best = min(dist0, d_best)
+    if distL < d_best:
+        s_out, t_out = L + sL, np.nan
+    # a ray point at its own end (s = 0 or length) is the spline's end point
+    t_out = 0.0 if s_out == 0.0 else T if s_out == L else t_out
+    # closest: _sample_at(s, t) with t = 0 on the rays
+    t_out = 0.0 if math.isnan(t_out) else t_out
+    x, y, th, v, w, v_dot, w_dot = _spline_sample(
+        min(max(t_out, 0.0), T), breaks, coef, hgrid, hval
+    )
+    kappa = w / v
+    kappa_s = (w_dot * v - w * v_dot) / v**3
+    if s_out < 0:
+        x, y, th, kappa, kappa_s = p0x + s_out * T0x, p0y + s_out * T0y, ends[10], 0.0, 0.0
+    elif s_out > L:
+        x, y = pLx + (s_out - L) * TLx, pLy + (s_out - L) * TLy
+        th, kappa, kappa_s = ends[11], 0.0, 0.0
+    _frenet_at(W, j, pose, out, x, y, th, kappa, kappa_s, s_out)
