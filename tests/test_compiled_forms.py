@@ -107,6 +107,10 @@ def _forms(obj: Any, s: dict[str, np.ndarray], name: str) -> tuple[list[str], np
         return ["q"], out, lambda b: (lambda e: lambda t, x, ref, o: e(str(t_r), o))(
             emit(b, s["d"])
         )
+    if name == "compile_frenet":  # a path's Serret-Frenet errors of the pose q
+        s_, y, te, g = obj.frenet(s["q"][:, :2], s["q"][:, 2])
+        out = np.column_stack([s_, y, te, g.curvature, g.curvature_rate])
+        return ["q"], out, lambda b: _adapt(obj.compile_frenet(b), "frenet")
     raise AssertionError(f"{type(obj).__name__}.{name}: no numpy twin known to this test")
 
 
@@ -122,6 +126,8 @@ def _adapt(emit: Any, kind: str) -> Any:
         return lambda t, x, ref, out: emit(t, x, x + 5, out) if kind == "rate5" else emit(
             t, x, x + 3, out
         )
+    if kind == "frenet":
+        return lambda t, x, ref, out: emit(x, out)
     if kind == "inv":
         return lambda t, x, ref, out: emit(x, x + 3, x + 5, out)
     return lambda t, x, ref, out: emit(t, x, x + 5, out)
