@@ -141,7 +141,12 @@ class _KinematicLoop:
         d = self.plant.com_offset
 
         def make_control(b: Any) -> Any:
-            return command(b, d)
+            emit = command(b, d)
+            if emit is None:
+                raise NotCompilable(
+                    f"controller {_describe(self.controller)} has a part with no compiled form"
+                )
+            return emit
 
         return rate, make_control
 
