@@ -61,12 +61,16 @@ References
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from nonholo._validation import set_positive_params
 from nonholo.controllers.base import KinematicController
+from nonholo.kernels.builder import Builder
+from nonholo.kernels.jit import kernel
+from nonholo.kernels.mathlib import sincos
 from nonholo.references.base import RefSample
 
 __all__ = ["IOLinearisation"]
@@ -162,6 +166,40 @@ class IOLinearisation(KinematicController):
         )
         return self._inverse(th, r), dinv_r + self._inverse(th, r_dot)
 
+    # ------------------------------------------------------------------ compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> IOLinearisation:
+        """Random per-robot ``b`` and ``k`` for n robots, for the form tests."""
+        return cls(b=rng.uniform(0.1, 1.0, n), k=rng.uniform(0.5, 3.0, n))
+
+    def pack(self, b: Builder, com_offset: float | np.ndarray) -> int:
+        """Pack ``b``, ``k`` and ``shift = b - com_offset``; returns the first row."""
+        shift = np.asarray(self.b) - np.asarray(com_offset)
+        return b.params(self.b, self.k, shift)
+
+    def compile_command(
+        self, b: Builder, com_offset: float | np.ndarray
+    ) -> Callable[[str, int, int, int], None]:
+        """Compiled twin of :meth:`command`: ``emit(t, q, ref, out)`` writes ``V_c`` (2 rows)."""
+        p = self.pack(b, com_offset)
+
+        def emit(t: str, q: int, ref: int, out: int) -> None:
+            b.call(_command, q, ref, p, out)
+
+        return emit
+
+    def compile_command_rate(
+        self, b: Builder, com_offset: float | np.ndarray
+    ) -> Callable[[str, int, int, int, int], None]:
+        """Compiled twin of :meth:`command_rate`: ``emit(t, q, V, ref, out)`` writes
+        ``(v_c, w_c, v_c_dot, w_c_dot)`` (4 rows)."""
+        p = self.pack(b, com_offset)
+
+        def emit(t: str, q: int, V: int, ref: int, out: int) -> None:
+            b.call(_command_rate, q, V, ref, p, out)
+
+        return emit
+
     def lyapunov(self, e: np.ndarray) -> np.ndarray:
         r"""``|y_r - y|^2 / 2`` as a function of the axle-midpoint errors ``e``, shape (...,).
 
@@ -200,3 +238,49 @@ def _u(th: np.ndarray) -> np.ndarray:
 
 def _n(th: np.ndarray) -> np.ndarray:
     return np.stack([-np.sin(th), np.cos(th)], axis=-1)
+
+
+# ---------------------------------------------------------------------- compiled form
+# Rows of IOLinearisation.pack: b, k, shift = b - com_offset.
+@kernel
+def _parts(W, j, q, ref, p):
+    """``_parts`` of robot j: ``(c, s, r1, r2, y_r_dot)`` with ``r = y_r' + k (y_r - y)``."""
+    bb, k, shift = W[p, j], W[p + 1, j], W[p + 2, j]
+    c, s = sincos(W[q + 2, j])
+    c_r, s_r = W[ref + 3, j], W[ref + 4, j]
+    v_r, w_r = W[ref + 5, j], W[ref + 6, j]
+    y1, y2 = W[q, j] + shift * c, W[q + 1, j] + shift * s
+    y_r1, y_r2 = W[ref, j] + shift * c_r, W[ref + 1, j] + shift * s_r
+    y_r_dot1 = v_r * c_r + bb * w_r * -s_r  # T(th_r) V_r
+    y_r_dot2 = v_r * s_r + bb * w_r * c_r
+    r1 = y_r_dot1 + k * (y_r1 - y1)
+    r2 = y_r_dot2 + k * (y_r2 - y2)
+    return c, s, r1, r2, y_r_dot1, y_r_dot2
+
+
+@kernel
+def _command(W, j, q, ref, p, out):
+    """``command`` of robot j: ``V_c = T(theta)^-1 (y_r' + k (y_r - y))``."""
+    c, s, r1, r2, _, _ = _parts(W, j, q, ref, p)
+    W[out, j] = c * r1 + s * r2
+    W[out + 1, j] = (-s * r1 + c * r2) / W[p, j]
+
+
+@kernel
+def _command_rate(W, j, q, V, ref, p, out):
+    """``command_rate`` of robot j: ``V_c`` and its derivative with the measured V."""
+    c, s, r1, r2, y_r_dot1, y_r_dot2 = _parts(W, j, q, ref, p)
+    bb, k = W[p, j], W[p + 1, j]
+    c_r, s_r = W[ref + 3, j], W[ref + 4, j]
+    v_r, w_r, vd_r, wd_r = W[ref + 5, j], W[ref + 6, j], W[ref + 7, j], W[ref + 8, j]
+    v, w = W[V, j], W[V + 1, j]
+    y_dot1 = v * c + bb * w * -s  # T(th) V, the measured motion
+    y_dot2 = v * s + bb * w * c
+    a1, a2 = vd_r - bb * w_r**2, v_r * w_r + bb * wd_r
+    r_dot1 = (a1 * c_r + a2 * -s_r) + k * (y_r_dot1 - y_dot1)
+    r_dot2 = (a1 * s_r + a2 * c_r) + k * (y_r_dot2 - y_dot2)
+    # d/dt T^-1 = w dT^-1/dth, dT^-1/dth = [[-s, c], [-c/b, -s/b]]
+    W[out, j] = c * r1 + s * r2
+    W[out + 1, j] = (-s * r1 + c * r2) / bb
+    W[out + 2, j] = w * (-s * r1 + c * r2) + (c * r_dot1 + s * r_dot2)
+    W[out + 3, j] = -w * (c * r1 + s * r2) / bb + (-s * r_dot1 + c * r_dot2) / bb

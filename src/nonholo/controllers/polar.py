@@ -72,14 +72,25 @@ References
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from nonholo._validation import set_positive_params
 from nonholo.controllers.base import KinematicController
+from nonholo.kernels.builder import Builder
+from nonholo.kernels.jit import kernel
+from nonholo.kernels.mathlib import sincos
 from nonholo.references.base import RefSample
-from nonholo.tracking import error_rate, wrap_angle
+from nonholo.tracking import (
+    error_rate,
+    error_rate_kernel,
+    position_error_kernel,
+    wrap_angle,
+    wrap_angle_kernel,
+)
 
 __all__ = ["PolarPosture", "polar_coordinates"]
 
@@ -220,6 +231,42 @@ class PolarPosture(KinematicController):
         w_c_dot = np.where(rho == 0, 0.0, w_c_dot)
         return V_c, np.stack([v_c_dot, w_c_dot], axis=-1)
 
+    # ------------------------------------------------------------------ compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> PolarPosture:
+        """Random per-robot gains for n robots, for the form tests."""
+        return cls(
+            rng.uniform(0.5, 2, n), rng.uniform(1, 4, n), rng.uniform(0.5, 3, n),
+            rng.uniform(0.5, 2, n),
+        )  # fmt: skip
+
+    def pack(self, b: Builder, com_offset: float | np.ndarray) -> int:
+        """Pack ``gamma, k, h`` and ``shift = -com_offset`` (errors at the axle midpoints)."""
+        return b.params(self.gamma, self.k, self.h, -np.asarray(com_offset, dtype=float))
+
+    def compile_command(
+        self, b: Builder, com_offset: float | np.ndarray
+    ) -> Callable[[str, int, int, int], None]:
+        """Compiled twin of :meth:`command`: ``emit(t, q, ref, out)`` writes ``V_c`` (2 rows)."""
+        p = self.pack(b, com_offset)
+
+        def emit(t: str, q: int, ref: int, out: int) -> None:
+            b.call(_command, q, ref, p, out)
+
+        return emit
+
+    def compile_command_rate(
+        self, b: Builder, com_offset: float | np.ndarray
+    ) -> Callable[[str, int, int, int, int], None]:
+        """Compiled twin of :meth:`command_rate`: ``emit(t, q, V, ref, out)`` writes
+        ``(v_c, w_c, v_c_dot, w_c_dot)`` (4 rows)."""
+        p = self.pack(b, com_offset)
+
+        def emit(t: str, q: int, V: int, ref: int, out: int) -> None:
+            b.call(_command_rate, q, V, ref, p, out)
+
+        return emit
+
     def lyapunov(self, e: np.ndarray) -> np.ndarray:
         r"""(P4): :math:`(\lambda\rho^2 + \alpha^2 + h\theta^2)/2` of the axle-midpoint error, (...,)."""
         rho, alpha, theta = polar_coordinates(e)
@@ -239,3 +286,58 @@ class PolarPosture(KinematicController):
         e = np.asarray(e, dtype=float)
         _, alpha, _ = polar_coordinates(e)
         return -self.lyapunov_weight * self.gamma * e[..., 0] ** 2 - self.k * alpha**2  # (P4)
+
+
+# ---------------------------------------------------------------------- compiled form
+# Rows of PolarPosture.pack: gamma, k, h, shift = -com_offset.
+@kernel
+def _polar(W, j, q, ref, p):
+    """Errors and polar coordinates of robot j: ``(e1, e2, cos e3, sin e3, rho, alpha, theta,
+    cos alpha, sin alpha, sinc alpha)``, (P1)."""
+    e1, e2, _, _, c3, s3 = position_error_kernel(W, j, q, ref, W[p + 3, j])
+    e3 = wrap_angle_kernel(W[ref + 2, j] - W[q + 2, j])  # Eq. (12)
+    rho = math.hypot(e1, e2)  # (P1)
+    alpha = wrap_angle_kernel(math.atan2(e2, e1))  # (P1)
+    theta = wrap_angle_kernel(alpha - e3)  # (P1)
+    c, s = sincos(alpha)
+    sc = s / alpha if alpha != 0.0 else 1.0
+    return e1, e2, c3, s3, rho, alpha, theta, c, s, sc
+
+
+@kernel
+def _command(W, j, q, ref, p, out):
+    """``command`` of robot j, (P3); ``w_c = 0`` at the goal."""
+    e1, _, _, _, rho, alpha, theta, c, s, sc = _polar(W, j, q, ref, p)
+    g, k, h = W[p, j], W[p + 1, j], W[p + 2, j]
+    W[out, j] = g * e1  # (P3): gamma rho cos(alpha)
+    w_c = k * alpha + g * c * (s + h * theta * sc)  # (P3)
+    W[out + 1, j] = 0.0 if rho == 0.0 else w_c
+
+
+@kernel
+def _command_rate(W, j, q, V, ref, p, out):
+    """``command_rate`` of robot j: (P3) and its derivative through (P1) and Eq. (13)."""
+    e1, e2, c3, s3, rho, alpha, theta, c, s, sc = _polar(W, j, q, ref, p)
+    g, k, h = W[p, j], W[p + 1, j], W[p + 2, j]
+    v_r, w_r = W[ref + 5, j], W[ref + 6, j]
+    e1d, e2d, e3d = error_rate_kernel(e1, e2, c3, s3, W[V, j], W[V + 1, j], v_r, w_r, 0.0)
+    at_goal = rho == 0.0
+    r = 1.0 if at_goal else rho
+    alpha_dot = 0.0 if at_goal else (e1 * e2d - e2 * e1d) / r**2
+    theta_dot = 0.0 if at_goal else alpha_dot - e3d
+    if abs(alpha) < _SERIES_BELOW:  # _sinc_rate
+        sinc_rate = alpha * (-1.0 / 3.0 + alpha**2 * (1.0 / 30.0 - alpha**2 / 840.0))
+    else:
+        sinc_rate = (alpha * c - s) / alpha**2
+    c2, _ = sincos(2 * alpha)
+    W[out, j] = g * e1  # (P3)
+    w_c = k * alpha + g * c * (s + h * theta * sc)  # (P3)
+    W[out + 1, j] = 0.0 if at_goal else w_c
+    W[out + 2, j] = g * e1d
+    # w_c = k alpha + g sin a cos a + g h theta cos(a) sinc(a)
+    w_c_dot = (
+        k * alpha_dot
+        + g * c2 * alpha_dot
+        + g * h * (theta_dot * c * sc + theta * (c * sinc_rate - s * sc) * alpha_dot)
+    )
+    W[out + 3, j] = 0.0 if at_goal else w_c_dot

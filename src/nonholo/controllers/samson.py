@@ -81,14 +81,23 @@ References
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from nonholo._validation import set_positive_params
 from nonholo.controllers.base import KinematicController
+from nonholo.kernels.builder import Builder
+from nonholo.kernels.jit import kernel
+from nonholo.kernels.mathlib import sincos
 from nonholo.references.base import RefSample
-from nonholo.tracking import error_rate
+from nonholo.tracking import (
+    error_rate,
+    error_rate_kernel,
+    position_error_kernel,
+    wrap_angle_kernel,
+)
 
 __all__ = ["SamsonTimeVarying"]
 
@@ -157,6 +166,43 @@ class SamsonTimeVarying(KinematicController):
         w_c_dot = self.k2 * e_dot[..., 2] + self.k3 * (e_dot[..., 1] * s + e[..., 1] * nu * c)
         return self.law(t, e), np.stack([v_c_dot, w_c_dot], axis=-1)
 
+    # ------------------------------------------------------------------ compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> SamsonTimeVarying:
+        """Random per-robot gains and frequencies for n robots, for the form tests."""
+        return cls(
+            rng.uniform(0.5, 2, n), rng.uniform(0.5, 2, n), rng.uniform(1, 4, n),
+            rng.uniform(0.5, 3, n),
+        )  # fmt: skip
+
+    def pack(self, b: Builder, com_offset: float | np.ndarray) -> int:
+        """Pack ``k1, k2, k3, frequency`` and ``shift = -com_offset`` (axle-midpoint errors)."""
+        shift = -np.asarray(com_offset, dtype=float)
+        return b.params(self.k1, self.k2, self.k3, self.frequency, shift)
+
+    def compile_command(
+        self, b: Builder, com_offset: float | np.ndarray
+    ) -> Callable[[str, int, int, int], None]:
+        """Compiled twin of :meth:`command`: ``emit(t, q, ref, out)`` writes ``V_c`` (2 rows)."""
+        p = self.pack(b, com_offset)
+
+        def emit(t: str, q: int, ref: int, out: int) -> None:
+            b.call(_command, q, ref, p, out, t)
+
+        return emit
+
+    def compile_command_rate(
+        self, b: Builder, com_offset: float | np.ndarray
+    ) -> Callable[[str, int, int, int, int], None]:
+        """Compiled twin of :meth:`command_rate`: ``emit(t, q, V, ref, out)`` writes
+        ``(v_c, w_c, v_c_dot, w_c_dot)`` (4 rows)."""
+        p = self.pack(b, com_offset)
+
+        def emit(t: str, q: int, V: int, ref: int, out: int) -> None:
+            b.call(_command_rate, q, V, ref, p, out, t)
+
+        return emit
+
     def lyapunov(self, e: np.ndarray) -> np.ndarray:
         """(S2): ``W = (e1^2 + e2^2)/2``, shape (...,).
 
@@ -176,3 +222,31 @@ class SamsonTimeVarying(KinematicController):
         """``c`` of (S3) (1/(m^2 s)): near the goal ``e2' ~ -c e2^3`` on average."""
         k1, k2, k3, nu = self.k1, self.k2, self.k3, self.frequency
         return k3**2 * nu**2 * k1 / (2 * (k1**2 + nu**2) * (k2**2 + nu**2))  # (S3)
+
+
+# ---------------------------------------------------------------------- compiled form
+# Rows of SamsonTimeVarying.pack: k1, k2, k3, frequency, shift = -com_offset.
+@kernel
+def _command(W, j, q, ref, p, out, t):
+    """``command`` of robot j at time t, (S1)."""
+    e1, e2, _, _, _, _ = position_error_kernel(W, j, q, ref, W[p + 4, j])
+    e3 = wrap_angle_kernel(W[ref + 2, j] - W[q + 2, j])  # Eq. (12)
+    _, s = sincos(W[p + 3, j] * t)
+    W[out, j] = W[p, j] * e1  # (S1)
+    W[out + 1, j] = W[p + 1, j] * e3 + W[p + 2, j] * e2 * s  # (S1)
+
+
+@kernel
+def _command_rate(W, j, q, V, ref, p, out, t):
+    """``command_rate`` of robot j at time t: (S1), its chain rule through Eq. (13) and the
+    explicit time derivative of ``sin(nu t)``."""
+    e1, e2, _, _, c3, s3 = position_error_kernel(W, j, q, ref, W[p + 4, j])
+    e3 = wrap_angle_kernel(W[ref + 2, j] - W[q + 2, j])  # Eq. (12)
+    k1, k2, k3, nu = W[p, j], W[p + 1, j], W[p + 2, j], W[p + 3, j]
+    v_r, w_r = W[ref + 5, j], W[ref + 6, j]
+    e1d, e2d, e3d = error_rate_kernel(e1, e2, c3, s3, W[V, j], W[V + 1, j], v_r, w_r, 0.0)
+    c, s = sincos(nu * t)
+    W[out, j] = k1 * e1  # (S1)
+    W[out + 1, j] = k2 * e3 + k3 * e2 * s  # (S1)
+    W[out + 2, j] = k1 * e1d
+    W[out + 3, j] = k2 * e3d + k3 * (e2d * s + e2 * nu * c)
