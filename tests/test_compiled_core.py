@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import nonholo as nh
-from nonholo.controllers import Backstepping, ConstantTorque, ConstantVelocity, VelocityGain
+from nonholo.controllers import Backstepping, VelocityGain
+from nonholo.controllers.base import KinematicController, TorqueController, TorqueOutput
 from nonholo.kernels import compose, jit, mathlib
 from nonholo.references import Circle, FigureEight
 
@@ -203,15 +204,35 @@ def test_headings_beyond_the_polynomial_range_match_numpy(loop: str) -> None:
     _assert_same(fast, slow, atol=10 * np.spacing(2e6))
 
 
+class _UserTorque(TorqueController):
+    """A user's torque law with a numpy form only (constant torques)."""
+
+    def output(self, t, q, V, z, ref):
+        V = np.asarray(V, dtype=float)
+        tau = np.broadcast_to((1.0, 0.5), V.shape).copy()
+        return TorqueOutput(tau, V, np.zeros((*V.shape[:-1], 0)))
+
+
+class _UserVelocity(KinematicController):
+    """A user's velocity law with a numpy form only (a constant command)."""
+
+    def command(self, t, q, ref, com_offset):
+        return np.broadcast_to((1.0, 0.0), (*np.shape(q)[:-1], 2)).copy()
+
+    def command_rate(self, t, q, V, ref, com_offset):
+        V_c = self.command(t, q, ref, com_offset)
+        return V_c, np.zeros_like(V_c)
+
+
 @pytest.mark.parametrize(
     "case", ["constant torque", "constant velocity law", "subclassed law", "kinematic constant"]
 )
 def test_a_part_without_a_compiled_form_runs_numpy_and_says_so(case: str) -> None:
     plant = nh.Platform(PAPER)
     if case == "constant torque":
-        ctrl = ConstantTorque((1.0, 0.5))
+        ctrl = _UserTorque()
     elif case == "constant velocity law":
-        ctrl = Backstepping(ConstantVelocity((1.0, 0.0)), model=plant)
+        ctrl = Backstepping(_UserVelocity(), model=plant)
     elif case == "subclassed law":
 
         class Tuned(VelocityGain):  # overrides the numpy form only: its compiled form is not it
@@ -220,7 +241,7 @@ def test_a_part_without_a_compiled_form_runs_numpy_and_says_so(case: str) -> Non
 
         ctrl = Backstepping(Tuned(), model=plant)
     else:
-        plant, ctrl = nh.KinematicPlatform(), ConstantVelocity((1.0, 0.0))
+        plant, ctrl = nh.KinematicPlatform(), _UserVelocity()
     with pytest.raises(ValueError, match=r"^fast = True: .*no compiled form"):
         nh.simulate(plant, ctrl, CIRCLE, (0.0, 0.0, 0.0), t_final=0.1, dt=1e-2, fast=True)
     res = nh.simulate(plant, ctrl, CIRCLE, (0.0, 0.0, 0.0), t_final=0.1, dt=1e-2)
