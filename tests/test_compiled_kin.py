@@ -28,9 +28,7 @@ RTOL, ATOL = 1e-10, 1e-12
 N = 5
 EIGHT = FigureEight(amplitude=2.0, period=9.0, center=(0.2, -0.1))  # V_r and dV_r vary
 GOAL = Pose((1.0, 0.5, 0.3))
-PARAMS = nh.PlatformParams(
-    mass=10.0, inertia=0.4, wheel_radius=0.1, half_track=0.25, friction=0.05
-)
+PARAMS = nh.PlatformParams(mass=10.0, inertia=0.4, wheel_radius=0.1, half_track=0.25, friction=0.05)
 PARK = Path(__file__).resolve().parents[1] / "scenarios" / "park.toml"
 
 
