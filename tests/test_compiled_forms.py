@@ -96,6 +96,12 @@ def _forms(obj: Any, s: dict[str, np.ndarray], name: str) -> tuple[list[str], np
         out = obj.applied_torque(t, s["q"], s["V"], s["tau"])
         emit = obj.compile_applied_torque
         return ["q", "V", "tau"], out, lambda b: _adapt(emit(b), "applied")
+    if name == "compile_torque":  # a disturbance d(t); x is not read (q: a placeholder)
+        out = np.broadcast_to(obj(t), (N, 2))
+        return ["q"], out, lambda b: _adapt(obj.compile_torque(b), "torque")
+    if name == "compile_limit":  # an actuator at the wheel speeds phi_dot (V's values)
+        out = obj(s["tau"], s["V"])
+        return ["tau", "V"], out, lambda b: _adapt(obj.compile_limit(b), "limit")
     raise AssertionError(f"{type(obj).__name__}.{name}: no numpy twin known to this test")
 
 
@@ -113,6 +119,10 @@ def _adapt(emit: Any, kind: str) -> Any:
         )
     if kind == "inv":
         return lambda t, x, ref, out: emit(x, x + 3, x + 5, out)
+    if kind == "torque":
+        return lambda t, x, ref, out: emit(t, out)
+    if kind == "limit":
+        return lambda t, x, ref, out: emit(x, x + 2, out)
     return lambda t, x, ref, out: emit(t, x, x + 5, out)
 
 

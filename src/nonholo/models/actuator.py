@@ -41,11 +41,14 @@ Without a ``speed_limit`` (infinite) the actuator is a plain symmetric torque sa
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from nonholo._validation import check_param
+from nonholo.kernels.builder import Builder
+from nonholo.kernels.jit import kernel
 
 __all__ = ["Actuator"]
 
@@ -137,3 +140,67 @@ class Actuator:
         tau = np.asarray(tau, dtype=float)
         lo, hi = self.torque_bounds(phi_dot)
         return np.minimum(np.maximum(tau, lo), hi)
+
+    # ------------------------------------------------------------------ compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> Actuator:
+        """A random actuator of n robots (per-robot limits), for the form tests.
+
+        A random choice of plain saturation (no speed limit), the DC-motor envelope, and the
+        envelope with some robots' speed limits infinite.
+        """
+        torque_limit = rng.uniform(0.5, 5.0, n)
+        mode = rng.integers(3)
+        if mode == 0:
+            return cls(torque_limit)
+        speed_limit = rng.uniform(0.5, 4.0, n)
+        if mode == 2:
+            speed_limit[rng.random(n) < 0.3] = np.inf
+        return cls(torque_limit, speed_limit)
+
+    def compile_limit(self, b: Builder) -> Callable[[int, int, int], None]:
+        """Compiled twin of :meth:`__call__` (with :meth:`torque_bounds`).
+
+        Packs ``torque_limit`` and ``speed_limit`` (per-robot rows) and returns
+        ``emit(tau, phi_dot, out)``: the 2 delivered torques at ``out`` from the commanded
+        torques at ``tau`` and the wheel speeds at ``phi_dot`` (rows; ``out`` may be ``tau``).
+        """
+        p = b.params(self.torque_limit, self.speed_limit)
+        # torque_bounds: with every speed limit infinite, the plain saturation
+        limit = _saturate if np.all(np.isinf(self.speed_limit)) else _envelope
+
+        def emit(tau: int, phi_dot: int, out: int) -> None:
+            b.call(limit, tau, phi_dot, p, out)
+
+        return emit
+
+
+# ---------------------------------------------------------------------- compiled forms
+# Rows of Actuator.compile_limit's parameters, relative to its first row.
+_A_TS, _A_W0 = range(2)
+
+
+@kernel
+def _clip(x, lo, hi):
+    """``np.minimum(np.maximum(x, lo), hi)`` of one number (nan propagates, as in numpy)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
+@kernel
+def _saturate(W, j, tau, phi_dot, p, out):
+    """``__call__`` with every speed limit infinite: ``tau`` clipped to +-torque_limit."""
+    hi = W[p + _A_TS, j]
+    lo = -hi
+    W[out, j], W[out + 1, j] = _clip(W[tau, j], lo, hi), _clip(W[tau + 1, j], lo, hi)
+
+
+@kernel
+def _envelope(W, j, tau, phi_dot, p, out):
+    """``__call__``: ``tau`` clipped to the DC-motor bounds of ``torque_bounds`` per wheel."""
+    ts, w0 = W[p + _A_TS, j], W[p + _A_W0, j]
+    tau1, tau2 = W[tau, j], W[tau + 1, j]
+    for i in range(2):
+        ratio = W[phi_dot + i, j] / w0  # 0 where w0 is inf: the full stall torque
+        hi = ts * _clip(1.0 - ratio, 0.0, 1.0)
+        lo = -ts * _clip(1.0 + ratio, 0.0, 1.0)
+        W[out + i, j] = _clip(tau1 if i == 0 else tau2, lo, hi)

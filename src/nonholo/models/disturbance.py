@@ -23,12 +23,16 @@ bound it and ``|applied - actuator(tau)| <= bound`` holds exactly.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from nonholo._validation import as_param, check_param, check_vector
+from nonholo.kernels.builder import Builder, compiled_method, copy2
+from nonholo.kernels.jit import kernel
+from nonholo.kernels.mathlib import sincos
 from nonholo.models.actuator import Actuator
 from nonholo.models.platform import Platform
 
@@ -88,6 +92,28 @@ class TorqueDisturbance:
             return np.broadcast_to(self.amplitude, (*t.shape, 2)).copy()
         s = np.sin(2 * np.pi * self.frequency * t + self.phase)
         return s[..., None] * self.amplitude
+
+    # ------------------------------------------------------------------ compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> TorqueDisturbance:
+        """A random disturbance (either kind; per-robot frequency and phase), for the form tests."""
+        kind = str(rng.choice(KINDS))
+        amplitude = rng.uniform(-2.0, 2.0, 2)
+        return cls(kind, amplitude, rng.uniform(0.1, 3.0, n), rng.uniform(-np.pi, np.pi, n))
+
+    def compile_torque(self, b: Builder) -> Callable[[str, int], None]:
+        """Compiled twin of :meth:`__call__`: ``emit(t, out)`` writes ``d(t)`` (2 rows at ``out``).
+
+        Packs the amplitudes and ``2 pi frequency`` and ``phase`` (per-robot rows).
+        """
+        # 2 * np.pi * frequency is __call__'s first product, so the packed row is bit-identical
+        p = b.params(self.amplitude[0], self.amplitude[1], 2 * np.pi * self.frequency, self.phase)
+        torque = _constant_torque if self.kind == "constant" else _sinusoid_torque
+
+        def emit(t: str, out: int) -> None:
+            b.call(torque, t, p, out)
+
+        return emit
 
 
 def check_seed(name: str, seed: Any) -> int | np.ndarray:
@@ -240,6 +266,41 @@ class RandomDisturbance:
         arg = 2.0 * np.pi * freq * t[..., None, None] + phase
         return np.sum(amp * np.sin(arg), axis=-1)
 
+    # ------------------------------------------------------------------ compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> RandomDisturbance:
+        """A random disturbance (one seed per robot, or one for all), for the form tests."""
+        seed = rng.integers(0, 2**31, n) if rng.random() < 0.7 else int(rng.integers(2**31))
+        return cls(
+            bound=rng.uniform(0.0, 2.0, 2),
+            bandwidth=float(rng.uniform(0.5, 5.0)),
+            n_components=int(rng.integers(1, 20)),
+            seed=seed,
+        )
+
+    def compile_torque(self, b: Builder) -> Callable[[str, int], None]:
+        """Compiled twin of :meth:`__call__`: ``emit(t, out)`` writes ``d(t)`` (2 rows at ``out``).
+
+        Packs the drawn sinusoids as rows (per-robot ones for per-robot seeds): for wheel i and
+        component k, the rows ``3 (i n + k) + (0, 1, 2)`` hold ``2 pi f_ik``, ``phi_ik`` and
+        ``a_ik`` (layout: ``_R_*``).
+        """
+        freq, phase, amp = self.components
+        omega = 2.0 * np.pi * freq  # _sum's first product: the packed rows are bit-identical
+        rows = [
+            a[..., i, k]
+            for i in range(2)
+            for k in range(self.n_components)
+            for a in (omega, phase, amp)
+        ]
+        p = b.params(*rows)
+        n = self.n_components
+
+        def emit(t: str, out: int) -> None:
+            b.call(_random_torque, t, p, n, out)
+
+        return emit
+
 
 @dataclass(frozen=True, eq=False)
 class DisturbedPlatform(Platform):
@@ -296,3 +357,103 @@ class DisturbedPlatform(Platform):
         if self.disturbance is not None:
             out = out + self.disturbance(t)
         return out
+
+    # ------------------------------------------------------------------ compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> DisturbedPlatform:  # type: ignore[override]
+        """A random disturbed platform of n robots, for the form tests.
+
+        The platform of :meth:`Platform.example`; a random disturbance kind (constant,
+        sinusoid, random, or none) and an actuator (any mode of :meth:`Actuator.example`) or
+        none.
+        """
+        base = Platform.example(rng, n)
+        kind = rng.integers(4)
+        disturbance: TorqueDisturbance | RandomDisturbance | None = (
+            TorqueDisturbance.example(rng, n) if kind < 2
+            else RandomDisturbance.example(rng, n) if kind == 2
+            else None
+        )  # fmt: skip
+        actuator = Actuator.example(rng, n) if rng.random() < 0.7 else None
+        return cls(base.params, base.model, disturbance=disturbance, actuator=actuator)
+
+    def compile_applied_torque(self, b: Builder) -> Callable[[str, int, int, int], None] | None:
+        """Compiled twin of :meth:`applied_torque`: ``emit(t, x, u, out)`` (2 rows at ``out``).
+
+        As :meth:`applied_torque`: the actuator (its ``compile_limit``) at the wheel speeds of
+        the state's V (``x + 3``), then the disturbance's ``compile_torque`` added. None when
+        the disturbance or the actuator has no compiled form (a user's own class):
+        :meth:`Platform.compile_rate` then refuses the compiled loop, and the numpy loop runs.
+        """
+        limit = None
+        if self.actuator is not None:
+            make = compiled_method(self.actuator, "compile_limit", "__call__", "torque_bounds")
+            if make is None:
+                return None
+            limit = make(b)
+        torque = None
+        if self.disturbance is not None:
+            make = compiled_method(self.disturbance, "compile_torque", "__call__")
+            if make is None:
+                return None
+            torque = make(b)
+        p = b.params(self.params.wheel_radius, self.params.half_track) if limit is not None else -1
+        phi = b.scratch(2) if limit is not None else -1
+        d = b.scratch(2) if torque is not None else -1
+
+        def emit(t: str, x: int, u: int, out: int) -> None:
+            if limit is None:
+                b.call(copy2, u, out)
+            else:
+                b.call(_wheel_speeds, x + 3, p, phi)
+                limit(u, phi, out)
+            if torque is not None:
+                torque(t, d)
+                b.call(_add2, d, out)
+
+        return emit
+
+
+# ---------------------------------------------------------------------- compiled forms
+# Rows of TorqueDisturbance.compile_torque's parameters, relative to its first row.
+_T_A1, _T_A2, _T_OMEGA, _T_PHASE = range(4)
+# Rows of one sinusoid of RandomDisturbance.compile_torque, relative to its first row.
+_R_OMEGA, _R_PHASE, _R_AMP = range(3)
+
+
+@kernel
+def _constant_torque(W, j, t, p, out):
+    """``TorqueDisturbance.__call__`` of the constant kind: ``d = a``."""
+    W[out, j], W[out + 1, j] = W[p + _T_A1, j], W[p + _T_A2, j]
+
+
+@kernel
+def _sinusoid_torque(W, j, t, p, out):
+    """``TorqueDisturbance.__call__`` of the sinusoid kind: ``d = a sin(2 pi f t + phi)``."""
+    _, s = sincos(W[p + _T_OMEGA, j] * t + W[p + _T_PHASE, j])
+    W[out, j], W[out + 1, j] = s * W[p + _T_A1, j], s * W[p + _T_A2, j]
+
+
+@kernel
+def _random_torque(W, j, t, p, n, out):
+    """``RandomDisturbance.__call__``: ``d_i = sum_k a_ik sin(2 pi f_ik t + phi_ik)``."""
+    for i in range(2):
+        total = 0.0
+        for k in range(n):
+            r = p + 3 * (i * n + k)
+            _, s = sincos(W[r + _R_OMEGA, j] * t + W[r + _R_PHASE, j])
+            total += W[r + _R_AMP, j] * s
+        W[out + i, j] = total
+
+
+@kernel
+def _wheel_speeds(W, j, V, p, out):
+    """``Platform.wheel_speeds``: ``phi_dot = ((v + R w) / rho, (v - R w) / rho)``."""
+    v, w, rho, R = W[V, j], W[V + 1, j], W[p, j], W[p + 1, j]
+    W[out, j], W[out + 1, j] = (v + R * w) / rho, (v - R * w) / rho
+
+
+@kernel
+def _add2(W, j, src, dst):
+    """Add two rows of robot j to two others (``out = out + disturbance(t)``)."""
+    W[dst, j], W[dst + 1, j] = W[dst, j] + W[src, j], W[dst + 1, j] + W[src + 1, j]

@@ -58,7 +58,7 @@ from typing import Literal
 
 import numpy as np
 
-from nonholo.kernels.builder import Builder
+from nonholo.kernels.builder import Builder, NotCompilable
 from nonholo.kernels.jit import kernel
 from nonholo.kernels.mathlib import sincos
 from nonholo.models._arrays import matrix, vector
@@ -467,8 +467,23 @@ class Platform:
 
         Returns ``emit(t, x, u, out)``: the rate of ``(q, V)`` (5 rows at ``out``) from the
         state at ``x`` and the commanded torque at ``u``.
+
+        Raises
+        ------
+        NotCompilable
+            When a subclass's ``compile_applied_torque`` returns None: only Platform's own
+            None means "the commanded torque reaches the wheels"; an override's None means a
+            part of its torque terms has no compiled form (the simulator then runs numpy).
         """
         applied = self.compile_applied_torque(b)
+        if (
+            applied is None
+            and type(self).compile_applied_torque is not Platform.compile_applied_torque
+        ):
+            raise NotCompilable(
+                f"plant {type(self).__name__}: a torque term (disturbance or actuator) has no "
+                "compiled form"
+            )
         p = self.pack(b)
         rate = _rate_coulomb if np.any(self.params.coulomb) else _rate_viscous
         tau = b.scratch(2) if applied is not None else -1
