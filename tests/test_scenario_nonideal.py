@@ -33,7 +33,7 @@ def test_coulomb_keys_in_platform_and_controller_model() -> None:
     model = sc.controller.model.params
     assert model.coulomb == 0.1  # mismatch
     assert model.coulomb_width == 0.05  # a missing key takes the plant's value
-    assert sc.run().info["kernel"] == "numpy"  # the kernel has no Coulomb term
+    assert sc.run().info["kernel"] == "compiled"  # Coulomb friction has a compiled form
 
 
 def test_random_disturbance_actuator_sensor_and_delay_tables() -> None:

@@ -86,7 +86,7 @@ def test_scenario_disturbance_table() -> None:
     sc = parse_scenario(data)
     assert isinstance(sc.plant, DisturbedPlatform)
     assert sc.plant.disturbance.kind == "sinusoid"
-    assert sc.run().info["kernel"] == "numpy"  # the compiled kernel has no disturbance term
+    assert sc.run().info["kernel"] == "compiled"  # the disturbance has a compiled form
 
 
 @pytest.mark.parametrize(

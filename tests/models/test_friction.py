@@ -167,7 +167,7 @@ def test_controller_model_with_the_plants_coulomb_friction_cancels_it() -> None:
     def final_velocity_error(model_params: nh.PlatformParams) -> np.ndarray:
         ctrl = controllers.Backstepping(law, model=nh.Platform(model_params), k4=k4)
         res = nh.simulate(plant, ctrl, ref, q0=(0.0, 0.0, 0.0), t_final=8.0, dt=1e-2)
-        assert res.info["kernel"] == "numpy"
+        assert res.info["kernel"] == "compiled"  # Coulomb friction has a compiled form
         assert np.all(plant.wheel_speeds(res.V[-1]) > 100 * params.coulomb_width)
         return res.V[-1] - res.V_c[-1]
 
@@ -178,21 +178,21 @@ def test_controller_model_with_the_plants_coulomb_friction_cancels_it() -> None:
     assert abs(ignorant[1]) < 1e-6
 
 
-def test_numba_kernel_falls_back_or_refuses_with_coulomb_friction() -> None:
-    # (the refusal comes before numba is imported, so this needs no numba)
+def test_coulomb_friction_in_the_plant_or_the_model_runs_compiled() -> None:
+    # (Coulomb friction has a compiled form: neither a Coulomb plant nor a Coulomb controller
+    # model falls back to numpy, and fast=True agrees with fast=False)
     params = nh.PlatformParams(coulomb=0.1)
     law = controllers.VelocityGain()
     ref = references.Circle()
-    for plant_p, model_p, who in (
-        (params, nh.PlatformParams(), "plant"),
-        (nh.PlatformParams(), params, "controller model"),
-    ):
+    for plant_p, model_p in ((params, nh.PlatformParams()), (nh.PlatformParams(), params)):
         plant = nh.Platform(plant_p)
         ctrl = controllers.Backstepping(law, model=nh.Platform(model_p), k4=10.0)
-        res = nh.simulate(plant, ctrl, ref, q0=(-1.0, -1.0, 0.0), t_final=0.1, dt=1e-2)
-        assert res.info["kernel"] == "numpy"
-        with pytest.raises(ValueError, match=rf"fast = True: .*Coulomb .*the {who} has coulomb"):
-            nh.simulate(plant, ctrl, ref, q0=(-1.0, -1.0, 0.0), t_final=0.1, dt=1e-2, fast=True)
+        kw = {"q0": (-1.0, -1.0, 0.0), "t_final": 0.1, "dt": 1e-2}
+        res = nh.simulate(plant, ctrl, ref, **kw)
+        assert res.info["kernel"] == "compiled"
+        slow = nh.simulate(plant, ctrl, ref, fast=False, **kw)
+        np.testing.assert_allclose(res.q, slow.q, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(res.tau, slow.tau, rtol=1e-10, atol=1e-12)
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,138 @@
+"""The plant's torque terms in the compiled core: whole loops, compiled vs numpy (1e-10).
+
+A :class:`~nonholo.models.DisturbedPlatform` (a disturbance of any kind, an actuator, Coulomb
+friction) runs compiled and reproduces simulate's numpy RK4 path; a torque term without a
+compiled form sends the loop back to numpy, and says so.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import nonholo as nh
+from nonholo.controllers import Backstepping, VelocityGain
+from nonholo.models.actuator import Actuator
+from nonholo.models.disturbance import DisturbedPlatform, RandomDisturbance, TorqueDisturbance
+from nonholo.references import Circle
+from nonholo.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+# Not bit-identical: the compiled forms take their own sine and cosine (within an ulp of
+# libm's) and sum the random disturbance's sinusoids in order (numpy sums pairwise).
+RTOL, ATOL = 1e-10, 1e-12
+N = 5
+
+
+def _both(run, **kw):
+    fast, slow = run(fast=True, **kw), run(fast=False, **kw)
+    assert fast.info["kernel"] == "compiled"
+    assert slow.info["kernel"] == "numpy"
+    return fast, slow
+
+
+def _assert_same(fast, slow) -> None:
+    np.testing.assert_array_equal(fast.t, slow.t)
+    for name in ("q", "V", "V_c", "tau", "z", "tau_applied"):
+        a, b = getattr(fast, name), getattr(slow, name)
+        if b is None:
+            assert a is None
+            continue
+        assert a.shape == b.shape, name
+        np.testing.assert_allclose(a, b, rtol=RTOL, atol=ATOL, err_msg=name)
+
+
+# ---------------------------------------------------------------------- shipped scenarios
+def test_robust_circle_scenario_runs_compiled() -> None:
+    # random disturbance, torque saturation, Coulomb friction the nominal model lacks
+    sc = load_scenario(ROOT / "scenarios" / "robust_circle.toml")
+    assert isinstance(sc.plant, DisturbedPlatform) and sc.plant.actuator is not None
+    fast, slow = _both(sc.run, t_final=1.0, dt=1e-3)
+    _assert_same(fast, slow)
+    assert np.max(np.abs(fast.tau)) > 2.5  # the start-up transient saturates the motors
+
+
+def test_circle_nonideal_scenario_without_sensing_runs_compiled() -> None:
+    # the shipped scenario's sensor and delay make the controller sampled (numpy only); without
+    # them its plant (random disturbance, DC-motor envelope, Coulomb) and its held controller
+    # (control_period = 0.01) run compiled
+    sc = load_scenario(ROOT / "scenarios" / "circle_nonideal.toml")
+    assert sc.sim["control_period"] == pytest.approx(0.01)
+    assert np.isfinite(sc.plant.actuator.speed_limit)
+    fast, slow = _both(sc.run, sensor=None, delay=0.0, t_final=1.0, dt=1e-3)
+    _assert_same(fast, slow)
+    assert np.max(np.abs(fast.tau - fast.tau_applied)) > 0.5  # the envelope cuts in
+
+
+# ---------------------------------------------------------------------- batches
+def _batch_plant(disturbance) -> DisturbedPlatform:
+    rng = np.random.default_rng(3)
+    params = nh.PlatformParams(
+        mass=rng.uniform(8, 12, N),
+        inertia=rng.uniform(4, 6, N),
+        com_offset=rng.uniform(0.0, 0.3, N),
+        wheel_radius=0.2,
+        half_track=0.5,
+        friction=rng.uniform(0.0, 0.1, N),
+        coulomb=rng.uniform(0.1, 0.4, N),
+        coulomb_width=0.05,
+    )
+    actuator = Actuator(torque_limit=rng.uniform(2.0, 4.0, N), speed_limit=rng.uniform(8, 15, N))
+    return DisturbedPlatform(params, disturbance=disturbance, actuator=actuator)
+
+
+DISTURBANCES = {
+    "random": RandomDisturbance(bound=(0.8, 0.4), bandwidth=2.0, n_components=8, seed=np.arange(N)),
+    "sinusoid": TorqueDisturbance(
+        "sinusoid", (0.5, -0.3), frequency=np.linspace(0.5, 2.0, N), phase=np.linspace(0, 3, N)
+    ),
+    "none": None,
+}
+
+
+@pytest.mark.parametrize("kind", list(DISTURBANCES))
+def test_batch_with_per_robot_plant_terms_matches_numpy(kind: str) -> None:
+    plant = _batch_plant(DISTURBANCES[kind])
+    model = nh.Platform(nh.PlatformParams(mass=10.0, inertia=5.0, wheel_radius=0.2))
+    ctrl = Backstepping(VelocityGain(2.0, 2.0), model=model, k4=10.0)
+    q0 = np.column_stack([np.linspace(-0.6, -0.2, N), np.full(N, -0.5), np.zeros(N)])
+
+    def run(**kw):
+        return nh.simulate(plant, ctrl, Circle(v=1.0, omega=0.5), q0, t_final=1.0, dt=1e-3, **kw)
+
+    fast, slow = _both(run)
+    _assert_same(fast, slow)
+
+
+# ---------------------------------------------------------------------- fallback
+class _OwnDisturbance(TorqueDisturbance):
+    """A user's disturbance: its own numpy form, no compiled one."""
+
+    def __call__(self, t):
+        return 2.0 * super().__call__(t)
+
+
+class _OwnActuator(Actuator):
+    """A user's actuator: its own bounds, no compiled form."""
+
+    def torque_bounds(self, phi_dot):
+        lo, hi = super().torque_bounds(phi_dot)
+        return 0.5 * lo, 0.5 * hi
+
+
+@pytest.mark.parametrize(
+    ("disturbance", "actuator"),
+    [(_OwnDisturbance("constant", (1.0, 1.0)), None), (None, _OwnActuator(torque_limit=2.0))],
+    ids=["disturbance", "actuator"],
+)
+def test_a_torque_term_without_a_compiled_form_runs_numpy(disturbance, actuator) -> None:
+    plant = DisturbedPlatform(nh.PlatformParams(), disturbance=disturbance, actuator=actuator)
+    ctrl = Backstepping(VelocityGain(), model=nh.Platform(nh.PlatformParams()))
+    kw = {"q0": (-1.0, -1.0, 0.0), "t_final": 0.05, "dt": 1e-2}
+    res = nh.simulate(plant, ctrl, Circle(), **kw)
+    assert res.info["kernel"] == "numpy"
+    assert "no compiled form" in res.info["kernel_reason"]
+    with pytest.raises(ValueError, match="fast = True: plant DisturbedPlatform: a torque term"):
+        nh.simulate(plant, ctrl, Circle(), fast=True, **kw)
