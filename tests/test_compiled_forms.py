@@ -111,6 +111,12 @@ def _forms(obj: Any, s: dict[str, np.ndarray], name: str) -> tuple[list[str], np
         s_, y, te, g = obj.frenet(s["q"][:, :2], s["q"][:, 2])
         out = np.column_stack([s_, y, te, g.curvature, g.curvature_rate])
         return ["q"], out, lambda b: _adapt(obj.compile_frenet(b), "frenet")
+    if name == "compile_torque":  # a disturbance d(t); x is not read (q: a placeholder)
+        out = np.broadcast_to(obj(t), (N, 2))
+        return ["q"], out, lambda b: _adapt(obj.compile_torque(b), "torque")
+    if name == "compile_limit":  # an actuator at the wheel speeds phi_dot (V's values)
+        out = obj(s["tau"], s["V"])
+        return ["tau", "V"], out, lambda b: _adapt(obj.compile_limit(b), "limit")
     raise AssertionError(f"{type(obj).__name__}.{name}: no numpy twin known to this test")
 
 
@@ -130,6 +136,10 @@ def _adapt(emit: Any, kind: str) -> Any:
         return lambda t, x, ref, out: emit(x, out)
     if kind == "inv":
         return lambda t, x, ref, out: emit(x, x + 3, x + 5, out)
+    if kind == "torque":
+        return lambda t, x, ref, out: emit(t, out)
+    if kind == "limit":
+        return lambda t, x, ref, out: emit(x, x + 2, out)
     return lambda t, x, ref, out: emit(t, x, x + 5, out)
 
 
