@@ -151,6 +151,7 @@ References
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -164,6 +165,8 @@ from nonholo.controllers.base import (
     TorqueOutput,
     check_parts,
 )
+from nonholo.kernels.builder import Builder, compiled_method, copy2
+from nonholo.kernels.jit import kernel
 from nonholo.models.params import PlatformParams
 from nonholo.models.platform import Platform
 from nonholo.references.base import RefSample
@@ -475,3 +478,118 @@ class AdaptiveBackstepping(TorqueController):
             axis=-1,
         )
         return TorqueOutput(tau, V_c, self.project(z, rate))
+
+    # ------------------------------------------------------------------ compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> AdaptiveBackstepping:
+        """A random adaptive law for n robots, for the form tests.
+
+        Per-robot ``k4`` and model (geometry, initial estimates, either reading); random
+        gains, margin and boxes (shared by the robots, as the class takes them) so narrow
+        that the generic test's random estimates fall below, inside and above them, beyond
+        the layer too: every branch of the projection runs.
+        """
+        from nonholo.controllers.velocity_gain import VelocityGain
+
+        model = Platform.example(rng, n)
+        return cls(
+            VelocityGain.example(rng, n),
+            model,
+            k4=rng.uniform(2, 20, n),
+            adaptation_gains=rng.uniform(0.5, 50, 4),
+            mass_bounds=(rng.uniform(0.01, 0.5), rng.uniform(15, 20)),
+            inertia_bounds=(rng.uniform(0.01, 0.5), rng.uniform(8, 10)),
+            friction_bounds=(0.0, rng.uniform(0.5, 0.7)),
+            coulomb_bounds=(0.0, rng.uniform(1.0, 1.2)),
+            margin=rng.uniform(0.02, 0.3),
+        )
+
+    def compile_output(self, b: Builder) -> Callable[[str, int, int, int], None] | None:
+        """Compiled twin of :meth:`output`: ``emit(t, x, ref, out)`` writes ``tau, V_c, z_dot``.
+
+        None when the velocity law has no compiled form, or when a subclass changed the
+        regressor or the projection that :meth:`output` calls (the numpy path runs).
+        """
+        twins = ("output", "_entries", "regressor", "project")
+        if compiled_method(self, "compile_output", *twins) is None:
+            return None
+        rate = compiled_method(self.kinematic, "compile_command_rate", "command_rate")
+        if rate is None:
+            return None
+        p = self.model.params
+        emit_rate = rate(b, p.com_offset)
+        bounds = self.bounds
+        delta = self.margin * (bounds[:, 1] - bounds[:, 0])  # as project
+        k = b.params(
+            self.k4, p.com_offset, p.wheel_radius, p.half_track, p.coulomb_width,
+            *self.adaptation_gains, *bounds[:, 0], *bounds[:, 1], *delta,
+        )  # fmt: skip
+        physical = int(self.model.model == "physical")
+        s = b.scratch(4)  # V_c, V_c_dot
+
+        def emit(t: str, x: int, ref: int, out: int) -> None:
+            emit_rate(t, x, x + 3, ref, s)
+            b.call(_adaptive_output, x + 3, x + 5, s, k, physical, out)
+            b.call(copy2, s, out + 2)
+
+        return emit
+
+
+# ---------------------------------------------------------------------- compiled form
+# Rows packed by AdaptiveBackstepping.compile_output, relative to its first row: k4, the
+# geometry d, rho, R, eps; then the gains, lower bounds, upper bounds and layer widths, four
+# rows each in the order of PARAMETERS.
+_K_K4, _K_D, _K_RHO, _K_R, _K_EPS, _K_GAMMA, _K_LO, _K_HI, _K_DELTA = 0, 1, 2, 3, 4, 5, 9, 13, 17
+
+
+@kernel
+def regressor_kernel(v, w, a1, a2, d, rho, R, eps, physical):
+    """:func:`regressor_entries` of one robot: ``(y11, y12, y13, y14, y21, y22, y23, y24)``."""
+    kv, kw = 2 * v / (rho * rho), 2 * (R * R) * w / (rho * rho)  # Eq. (8)
+    s1 = math.tanh((v + R * w) / (rho * eps))
+    s2 = math.tanh((v - R * w) / (rho * eps))
+    cv, cw = (s1 + s2) / rho, R * (s1 - s2) / rho
+    if physical:
+        return a1 - d * (w * w), 0.0, kv, cv, (d * d) * a2 + d * v * w, a2, kw, cw
+    return a1, 0.0, kv, cv, -(d * d) * a2, a2, kw, cw
+
+
+@kernel
+def _project(W, j, theta, rate, k, i):
+    """``AdaptiveBackstepping.project`` of component i of robot j's update ``rate``."""
+    delta = W[k + _K_DELTA + i, j]
+    over = (theta - W[k + _K_HI + i, j]) / delta
+    under = (W[k + _K_LO + i, j] - theta) / delta
+    # c clipped at 2 (not Krstic's 1): outside the invariant box, pull back
+    if (over > 0) & (rate > 0):
+        c = 1 - over
+        scale = -1.0 if c < -1.0 else c
+    elif (under > 0) & (rate < 0):
+        c = 1 - under
+        scale = -1.0 if c < -1.0 else c
+    else:
+        scale = 1.0
+    return scale * rate
+
+
+@kernel
+def _adaptive_output(W, j, V, z, s, k, physical, out):
+    """``AdaptiveBackstepping.output`` of robot j given ``V_c, V_c_dot`` at ``s``: tau, z_dot."""
+    k4, rho, R = W[k + _K_K4, j], W[k + _K_RHO, j], W[k + _K_R, j]
+    v, w = W[V, j], W[V + 1, j]
+    e1, e2 = W[s, j] - v, W[s + 1, j] - w
+    a1, a2 = W[s + 2, j] + k4 * e1, W[s + 3, j] + k4 * e2
+    y11, _, y13, y14, y21, y22, y23, y24 = regressor_kernel(
+        v, w, a1, a2, W[k + _K_D, j], rho, R, W[k + _K_EPS, j], physical
+    )
+    m_hat, i_hat, f_hat, c_hat = W[z, j], W[z + 1, j], W[z + 2, j], W[z + 3, j]
+    u1 = y11 * m_hat + y13 * f_hat + y14 * c_hat  # Y theta_hat = Bbar tau
+    u2 = y21 * m_hat + y22 * i_hat + y23 * f_hat + y24 * c_hat
+    half = 0.5 * rho  # Bbar^-1 = (rho/2) [[1, 1/R], [1, -1/R]]
+    W[out, j] = half * (u1 + u2 / R)
+    W[out + 1, j] = half * (u1 - u2 / R)
+    g = k + _K_GAMMA  # Gamma Y^T V_tilde, projected
+    W[out + 4, j] = _project(W, j, m_hat, W[g, j] * (y11 * e1 + y21 * e2), k, 0)
+    W[out + 5, j] = _project(W, j, i_hat, W[g + 1, j] * (y22 * e2), k, 1)
+    W[out + 6, j] = _project(W, j, f_hat, W[g + 2, j] * (y13 * e1 + y23 * e2), k, 2)
+    W[out + 7, j] = _project(W, j, c_hat, W[g + 3, j] * (y14 * e1 + y24 * e2), k, 3)
