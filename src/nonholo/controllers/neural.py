@@ -109,6 +109,8 @@ References
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -121,7 +123,17 @@ from nonholo.controllers.base import (
     TorqueOutput,
     check_parts,
 )
-from nonholo.models.platform import Platform
+from nonholo.kernels.builder import Builder, compiled_method, copy2
+from nonholo.kernels.jit import kernel
+from nonholo.models.platform import (
+    _P_HALF,
+    _P_M11,
+    _P_M22,
+    _P_R,
+    Platform,
+    _bias_coulomb,
+    _bias_viscous,
+)
 from nonholo.references.base import RefSample
 
 __all__ = ["NeuralCompensator"]
@@ -300,3 +312,118 @@ class NeuralCompensator(TorqueController):
         F = self.learning_rate
         W_dot = F * sigma * err[..., :, None] - self.kappa * F * err_norm * W  # e-modification
         return TorqueOutput(tau, V_c, W_dot.reshape(*W_dot.shape[:-2], self.n_states))
+
+    # ------------------------------------------------------------------ compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> NeuralCompensator:
+        """A random compensator for n robots (per-robot ``k4`` and model), for the form tests."""
+        from nonholo.controllers.velocity_gain import VelocityGain
+
+        return cls(
+            VelocityGain.example(rng, n),
+            Platform.example(rng, n),
+            k4=rng.uniform(2, 20, n),
+            learning_rate=rng.uniform(1, 100),
+            kappa=rng.uniform(0.001, 0.1),
+            kz=rng.uniform(0, 0.1),
+            weight_bound=rng.uniform(1, 200),
+            input_scale=rng.uniform(0.5, 5, 4),
+            n_grid=int(rng.choice([2, 3, 4])),
+        )
+
+    def compile_output(self, b: Builder) -> Callable[[str, int, int, int], None] | None:
+        """Compiled twin of :meth:`output`: ``emit(t, x, ref, out)`` writes ``tau, V_c, z_dot``.
+
+        The grid's axis (centres over the width) is a shared array; the Gaussians of the four
+        inputs along it take ``4 n_grid`` scratch rows, and the basis functions (their
+        products) are formed where they are used. None when the velocity law has no compiled
+        form, or a subclass changed the basis or the nominal model's terms that
+        :meth:`output` calls.
+        """
+        if compiled_method(self, "compile_output", "output", "basis") is None:
+            return None
+        rate = compiled_method(self.kinematic, "compile_command_rate", "command_rate")
+        model_terms = ("_reduced_inertia", "_bias", "_friction_terms", "wheel_speeds")
+        if rate is None or compiled_method(self.model, "pack", *model_terms) is None:
+            return None
+        emit_rate = rate(b, self.model.com_offset)
+        p = self.model.pack(b)
+        coulomb = int(bool(np.any(self.model.params.coulomb)))  # as _friction_terms
+        k = b.params(
+            self.k4, self.learning_rate, self.kappa, self.kz, self.weight_bound,
+            *self.input_scale, (self.n_grid - 1) / 2.0,
+        )  # fmt: skip
+        axis = b.array(self._axis_over_h)  # type: ignore[attr-defined]
+        n = self.n_grid
+        s = b.scratch(4)  # V_c, V_c_dot
+        g = b.scratch(4 * n)  # the Gaussians of v, w, v_c_dot, w_c_dot along the axis
+
+        def emit(t: str, x: int, ref: int, out: int) -> None:
+            emit_rate(t, x, x + 3, ref, s)
+            b.call(_neural_output, x + 3, x + 5, s, p, coulomb, k, g, n, axis, out)
+            b.call(copy2, s, out + 2)
+
+        return emit
+
+
+# ---------------------------------------------------------------------- compiled form
+# Rows packed by NeuralCompensator.compile_output, relative to its first row.
+_N_K4, _N_F, _N_KAPPA, _N_KZ, _N_WM, _N_SCALE, _N_INV_H = 0, 1, 2, 3, 4, 5, 9
+
+
+@kernel
+def _gaussians(W, j, x, inv_h, n, axis, out):
+    """``g(x)`` of :meth:`NeuralCompensator.basis` along the grid's axis, into n rows."""
+    for a in range(n):
+        d = x * inv_h - axis[a]
+        W[out + a, j] = math.exp(-0.5 * (d * d))
+
+
+@kernel
+def _neural_output(W, j, V, z, s, p, coulomb, k, g, n, axis, out):
+    """``NeuralCompensator.output`` of robot j given ``V_c, V_c_dot`` at ``s``: tau, z_dot.
+
+    ``p`` is the nominal model's ``Platform.pack``, ``k`` the compensator's rows, ``g`` the
+    4 n scratch rows of the Gaussians.
+    """
+    v, w = W[V, j], W[V + 1, j]
+    e1, e2 = W[s, j] - v, W[s + 1, j] - w
+    vd1, vd2 = W[s + 2, j], W[s + 3, j]
+    sc, inv_h = k + _N_SCALE, W[k + _N_INV_H, j]
+    _gaussians(W, j, v / W[sc, j], inv_h, n, axis, g)  # the factors of the basis
+    _gaussians(W, j, w / W[sc + 1, j], inv_h, n, axis, g + n)
+    _gaussians(W, j, vd1 / W[sc + 2, j], inv_h, n, axis, g + 2 * n)
+    _gaussians(W, j, vd2 / W[sc + 3, j], inv_h, n, axis, g + 3 * n)
+    nb = n * n * n
+    norm2 = 0.0
+    for i in range(2 * nb):
+        norm2 += W[z + i, j] * W[z + i, j]
+    kr = W[k + _N_KZ, j] * (math.sqrt(norm2) + W[k + _N_WM, j])  # -gamma / V~
+    err_norm = math.sqrt(e1 * e1 + e2 * e2)
+    F = W[k + _N_F, j]
+    decay = W[k + _N_KAPPA, j] * F * err_norm
+    f1, f2 = 0.0, 0.0
+    for a in range(n):
+        for c in range(n):
+            vw = W[g + a, j] * W[g + n + c, j]
+            for e in range(n):
+                i1 = (a * n + c) * n + e
+                i2 = nb + i1
+                sig1 = vw * W[g + 2 * n + e, j]
+                sig2 = vw * W[g + 3 * n + e, j]
+                w1, w2 = W[z + i1, j], W[z + i2, j]
+                f1 += w1 * sig1  # w_i^T sigma(x_i)
+                f2 += w2 * sig2
+                W[out + 4 + i1, j] = F * sig1 * e1 - decay * w1  # e-modification
+                W[out + 4 + i2, j] = F * sig2 * e2 - decay * w2
+    # Bbar tau = f0 + K V~ + f1_hat - gamma, with f0 + K V~ Backstepping's nominal torque
+    if coulomb:
+        b1, b2 = _bias_coulomb(W, j, V, p)
+    else:
+        b1, b2 = _bias_viscous(W, j, V, p)
+    k4 = W[k + _N_K4, j]
+    u1 = W[p + _P_M11, j] * (vd1 + k4 * e1) + b1 + f1 + kr * e1
+    u2 = W[p + _P_M22, j] * (vd2 + k4 * e2) + b2 + f2 + kr * e2
+    half, R = W[p + _P_HALF, j], W[p + _P_R, j]  # Bbar^-1 = (rho/2) [[1, 1/R], [1, -1/R]]
+    W[out, j] = half * (u1 + u2 / R)
+    W[out + 1, j] = half * (u1 - u2 / R)
