@@ -353,7 +353,7 @@ class NeuralCompensator(TorqueController):
             self.k4, self.learning_rate, self.kappa, self.kz, self.weight_bound,
             *self.input_scale, (self.n_grid - 1) / 2.0,
         )  # fmt: skip
-        axis = b.array(self._axis_over_h)  # type: ignore[attr-defined]
+        axis = b.array(self._axis_over_h)
         n = self.n_grid
         s = b.scratch(4)  # V_c, V_c_dot
         g = b.scratch(4 * n)  # the Gaussians of v, w, v_c_dot, w_c_dot along the axis
