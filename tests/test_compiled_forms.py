@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib
 import inspect
 import pkgutil
+import zlib
 from collections.abc import Callable
 from typing import Any
 
@@ -158,7 +159,7 @@ def test_every_component_with_a_compiled_form_is_found() -> None:
 @pytest.mark.parametrize(("cls", "name"), CASES, ids=[f"{c.__name__}.{n}" for c, n in CASES])
 def test_compiled_form_equals_numpy_form(cls: type, name: str) -> None:
     assert hasattr(cls, "example"), f"{cls.__name__} has a compiled form but no example(rng, n)"
-    rng = np.random.default_rng(abs(hash((cls.__name__, name))) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(f"{cls.__name__}.{name}".encode()))  # reproducible
     obj = cls.example(rng, N)
     s = _random_state(rng, N, getattr(obj, "n_states", 0))
     inputs, expected, make = _forms(obj, s, name)
