@@ -313,7 +313,7 @@ class GainSchedule:
         d_dw = dr * ((1 - s) * (t01 - t00) + s * (t11 - t10))
         return value, d_dv, d_dw
 
-    def compile_table(self, b: Builder, table: np.ndarray) -> tuple[str, str, str]:
+    def pack_table(self, b: Builder, table: np.ndarray) -> tuple[str, str, str]:
         """Pass the grid and a table of designs to the compiled loop (:func:`schedule_cell`).
 
         Returns the names of the ``v_r`` grid, the ``w_r`` grid and the table flattened to
@@ -492,7 +492,7 @@ class LQRTracking(KinematicController):
     def _compile(self, b: Builder, com_offset: float | np.ndarray) -> tuple[int, str, str, str]:
         """Pack ``shift = -com_offset`` (axle-midpoint errors); pass the grid and the gains."""
         p = b.params(-np.asarray(com_offset, dtype=float))
-        return (p, *self.schedule.compile_table(b, self.gains))
+        return (p, *self.schedule.pack_table(b, self.gains))
 
     def compile_command(
         self, b: Builder, com_offset: float | np.ndarray
@@ -869,7 +869,7 @@ class HInfTracking(TorqueController):
         table = np.concatenate(
             [getattr(self, f"_K{n}").reshape(*self.schedule.shape, -1) for n in "ABCD"], axis=-1
         )
-        gv, gw, tab = self.schedule.compile_table(b, table)
+        gv, gw, tab = self.schedule.pack_table(b, table)
         s = b.scratch(9)  # V_ff, V_ff_dot, y
 
         def emit(t: str, x: int, ref: int, out: int) -> None:
