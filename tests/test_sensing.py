@@ -183,9 +183,9 @@ def test_a_kinematic_plant_stands_still_until_the_first_command_arrives() -> Non
     np.testing.assert_array_equal(late.V[10:], late.V_c[:-10])
 
 
-def test_delay_degrades_tracking_and_the_delayed_run_uses_the_numpy_path() -> None:
+def test_delay_degrades_tracking_and_the_delayed_run_is_compiled() -> None:
     base, late = tracking_run(t_final=8.0), tracking_run(delay=0.1, t_final=8.0)
-    assert late.info["kernel"] == "numpy"
+    assert late.info["kernel"] == "compiled"
     assert np.max(np.abs(late.e[-100:])) > np.max(np.abs(base.e[-100:]))
 
 
@@ -218,7 +218,6 @@ def test_bad_sensors_are_refused(kwargs, pattern) -> None:
             {"sensor": Sensor(seed=1), "method": "rk45"},
             r"method = 'rk45': sensor noise needs method 'rk4'",
         ),
-        ({"delay": 0.1, "fast": True}, r"fast = True: the numba kernel has no delay = 0.1"),
         ({"sensor": 1.0}, r"sensor = 1.0: must be a nonholo.sensing.Sensor or None"),
         (
             {"sensor": Sensor(seed=np.array([1, 2, 3]))},

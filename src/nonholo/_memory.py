@@ -10,7 +10,7 @@
   ``V_r`` and ``dV_r`` (5 floats a point) and ``q_r`` (3 floats a point per robot with
   per-robot offsets), kept for the whole run, and while it is being sampled the reference's
   own temporaries (``Reference.sample_floats`` floats a point, measured per reference class);
-- the compiled kernel's heading table (2 floats a point per offset) and the adaptive solver's
+- the compiled core's reference table (9 floats a point per offset) and the adaptive solver's
   dense output (the state at every output time, and its reshaped copy).
 
 :func:`available_memory` reads Linux's ``MemAvailable`` (``/proc/meminfo``), bounded by the
@@ -135,7 +135,7 @@ def simulation_estimate(
     adaptive : bool
         ``solve_ivp``'s dense output (the state at every output time) and its reshaped copy.
     kernel_table : bool
-        The compiled kernel's heading table (cos, sin of the reference heading per time).
+        The compiled core's reference table (9 floats a time per offset).
 
     Returns
     -------
@@ -153,7 +153,9 @@ def simulation_estimate(
         kept = grid * (reference_floats + 3 * (pose_copies - 1)) * _FLOAT
         parts.append(("reference on the half-step grid", kept))
         if kernel_table:
-            parts.append(("kernel heading table", 2 * grid * pose_copies * _FLOAT))
+            # the compiled core's reference table: 9 floats a time (pose, heading cos/sin, V_r,
+            # dV_r) for each distinct tracked-point offset
+            parts.append(("compiled reference table", 9 * grid * pose_copies * _FLOAT))
         transient = ("sampling the reference", kept + grid * sample_floats * _FLOAT)
     if adaptive:
         parts.append(("solver output", 2 * n_robots * n_out * state_width * _FLOAT))
@@ -258,7 +260,7 @@ def check_simulation(
         A sampled controller (sensor noise or delay) also records the delivered command and
         the measurement.
     fast : bool or None
-        The compiled kernel may run (its heading table).
+        The compiled core may run (its reference table).
 
     Returns
     -------
@@ -283,7 +285,7 @@ def check_simulation(
         pose_copies=n_robots if per_robot_offset else 1,
         measured_width=measured,
         adaptive=not rk4,
-        kernel_table=rk4 and not sampled and fast is not False,
+        kernel_table=rk4 and fast is not False,
     )
     robots = f"{n_robots} robot{'s' if n_robots != 1 else ''}"
     check_memory(

@@ -34,9 +34,10 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from nonholo import _memory
-from nonholo._validation import check_vector, positive_number
+from nonholo._validation import check_vector, controller_expected, positive_number, show
 from nonholo.controllers.base import KinematicController, TorqueController
 from nonholo.exceptions import SimulationError
+from nonholo.kernels.builder import NotCompilable, compiled_method
 from nonholo.models.kinematic import KinematicPlatform
 from nonholo.models.platform import Platform
 from nonholo.references.base import Reference, RefSample, sample_for
@@ -63,6 +64,28 @@ class _DynamicLoop:
     def control(self, t: float, x: np.ndarray, ref: RefSample) -> np.ndarray:
         out = self.controller.output(t, x[:, :3], x[:, 3:5], x[:, 5:], ref)
         return _pack(x.shape[0], self.nu, [out.tau, out.V_c, out.z_dot])
+
+    def compiled_parts(self) -> tuple[Any, Any]:
+        """``(make_rate, make_control)`` for :func:`nonholo.kernels.compose.compose`."""
+        rate = compiled_method(self.plant, "compile_rate", "kinematics", "forward_dynamics")
+        applied = compiled_method(self.plant, "compile_applied_torque", "applied_torque")
+        output = compiled_method(self.controller, "compile_output", "output")
+        if rate is None or applied is None:
+            raise NotCompilable(f"plant {type(self.plant).__name__} has no compiled form")
+        if output is None:
+            raise NotCompilable(
+                f"controller {type(self.controller).__name__} has no compiled form"
+            )
+
+        def make_control(b: Any) -> Any:
+            emit = output(b)
+            if emit is None:
+                raise NotCompilable(
+                    f"controller {_describe(self.controller)} has a part with no compiled form"
+                )
+            return emit
+
+        return rate, make_control
 
     def rate(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         q, V = x[:, :3], x[:, 3:5]
@@ -106,8 +129,40 @@ class _KinematicLoop:
         V_c = self.controller.command(t, x, ref, self.plant.com_offset)
         return np.broadcast_to(V_c, (x.shape[0], 2))
 
+    def compiled_parts(self) -> tuple[Any, Any]:
+        """``(make_rate, make_control)`` for :func:`nonholo.kernels.compose.compose`."""
+        rate = compiled_method(self.plant, "compile_rate", "kinematics")
+        command = compiled_method(self.controller, "compile_command", "command")
+        if rate is None:
+            raise NotCompilable(f"plant {type(self.plant).__name__} has no compiled form")
+        if command is None:
+            raise NotCompilable(
+                f"controller {type(self.controller).__name__} has no compiled form"
+            )
+        d = self.plant.com_offset
+
+        def make_control(b: Any) -> Any:
+            emit = command(b, d)
+            if emit is None:
+                raise NotCompilable(
+                    f"controller {_describe(self.controller)} has a part with no compiled form"
+                )
+            return emit
+
+        return rate, make_control
+
     def rate(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         return self.plant.kinematics(x, u)
+
+
+def _describe(obj: Any) -> str:
+    """``Backstepping(VelocityGain, model=Platform)``-style name of a composite component."""
+    parts = [
+        type(getattr(obj, f.name)).__name__
+        for f in dataclasses.fields(obj)
+        if dataclasses.is_dataclass(getattr(obj, f.name)) or hasattr(getattr(obj, f.name), "output")
+    ] if dataclasses.is_dataclass(obj) else []
+    return f"{type(obj).__name__}({', '.join(parts)})" if parts else type(obj).__name__
 
 
 # ---------------------------------------------------------------------- validation
@@ -342,18 +397,11 @@ def simulate(
         )
     if isinstance(plant, Platform):
         if not isinstance(controller, TorqueController):
-            raise ValueError(
-                f"controller = {type(controller).__name__}: a dynamic Platform takes wheel "
-                "torques; wrap a velocity law in Backstepping(law, model=plant, k4=...) or use "
-                "KinematicPlatform"
-            )
+            raise ValueError(controller_expected(controller, "torque"))
         loop: _DynamicLoop | _KinematicLoop = _DynamicLoop(plant, controller)
     elif isinstance(plant, KinematicPlatform):
         if not isinstance(controller, KinematicController):
-            raise ValueError(
-                f"controller = {type(controller).__name__}: a KinematicPlatform takes a velocity "
-                "command; pass a KinematicController such as VelocityGain"
-            )
+            raise ValueError(controller_expected(controller, "velocity"))
         if V0 is not None:
             raise ValueError("V0: a KinematicPlatform has no velocity state (V = V_c); omit V0")
         loop = _KinematicLoop(plant, controller)
@@ -388,8 +436,6 @@ def simulate(
                 f"method = {method!r}: {what} needs method 'rk4' (the controller is sampled "
                 "on the fixed dt grid)"
             )
-        if fast:
-            raise ValueError(f"fast = True: the numba kernel has no {what}; use fast=None")
     if (
         sensor is not None
         and isinstance(loop, _KinematicLoop)
@@ -472,7 +518,19 @@ def simulate(
     t_out = np.minimum(out_idx * dt, reference.duration)
     arrays = None
     seen = None
-    if sampled:
+    if sampled and fast is not False:
+        compiled, why = _compiled_sampled_run(
+            loop, reference, x0, dt, n_steps, hold or 1, out_idx, sensor, n_delay
+        )
+        if compiled is None:
+            if fast:
+                raise ValueError(f"fast = True: {why}")
+            info["kernel_reason"] = why
+        else:
+            X_, U_, D_, Y_, info["threads"] = compiled
+            arrays, seen = [X_, U_], (D_, Y_)
+            info["kernel"] = "compiled"
+    if sampled and arrays is None:
         ref_grid = sample_for(reference, _half_step_times(n_steps, dt, reference.duration), d)
         noise = sensor.stream(n) if sensor is not None else None
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
@@ -480,16 +538,19 @@ def simulate(
                 loop, ref_grid, x0, dt, n_steps, hold or 1, out_idx, noise, n_delay
             )
         info["kernel"] = "numpy"
-    elif method == "rk4" and fast is not False:
-        from nonholo import _fast
-
-        arrays = _fast.try_simulate(
-            loop, reference, x0, dt, n_steps, hold, out_idx, required=bool(fast)
-        )
-        info["kernel"] = "numba" if arrays is not None else "numpy"
+    elif method == "rk4" and fast is not False and not sampled:
+        compiled, why = _compiled_run(loop, reference, x0, dt, n_steps, hold, out_idx)
+        if compiled is None:
+            if fast:
+                raise ValueError(f"fast = True: {why}")
+            info["kernel"] = "numpy"
+            info["kernel_reason"] = why
+        else:
+            *arrays, info["threads"] = compiled
+            info["kernel"] = "compiled"
     elif fast:
         raise ValueError(
-            f"fast = True: the numba kernel supports method 'rk4' only, not {method!r}"
+            f"fast = True: the compiled core supports method 'rk4' only, not {show(method)}"
         )
     if arrays is None:
         # Overflow and NaN are caught by the finiteness checks and reported as SimulationError
@@ -545,6 +606,123 @@ def simulate(
 
 
 # ---------------------------------------------------------------------- integrators
+def _reference_table(
+    reference: Reference, com_offset: Any, dt: float, n_steps: int, n: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The reference on the half-step grid for the compiled loop: ``(table, index)``.
+
+    ``table[o, r]`` is the block (x_r, y_r, th_r, cos th_r, sin th_r, v_r, w_r, dv_r, dw_r) at
+    half step r for the o-th distinct tracked-point offset, with the values
+    ``sample_for(reference, t, offset)`` gives the numpy path; ``index[i]`` is robot i's offset.
+    """
+    t = _half_step_times(n_steps, dt, reference.duration)
+    if np.ndim(com_offset) == 0:
+        uniq, idx = np.atleast_1d(float(com_offset)), np.zeros(n, dtype=np.int64)
+    else:
+        uniq, inv = np.unique(np.asarray(com_offset, dtype=float), return_inverse=True)
+        idx = np.broadcast_to(inv.ravel(), (n,)).astype(np.int64)
+    sample = compiled_method(reference, "compile_sample", "sample")
+    if sample is not None:  # the reference's compiled form fills the table
+        from nonholo.kernels import compose
+
+        return compose.tabulator(uniq, lambda b: sample(b, uniq))(t), idx
+    table = np.empty((uniq.size, t.size, 9))
+    for o, offset in enumerate(uniq):
+        s = sample_for(reference, t, float(offset))
+        q_r = np.broadcast_to(np.asarray(s.q_r, dtype=float), (t.size, 3))
+        table[o, :, :3] = q_r
+        table[o, :, 3] = np.cos(q_r[:, 2])
+        table[o, :, 4] = np.sin(q_r[:, 2])
+        table[o, :, 5:7] = np.broadcast_to(np.asarray(s.V_r, dtype=float), (t.size, 2))
+        table[o, :, 7:9] = np.broadcast_to(np.asarray(s.dV_r, dtype=float), (t.size, 2))
+    return table, idx
+
+
+def _noise(sensor: Sensor | None, n: int, n_samples: int) -> np.ndarray:
+    """Every measurement-noise sample of a run, (1 or N, samples, 5): ``NoiseStream``'s draws.
+
+    Robot i's (or the shared) generator ``default_rng(seed_i)`` gives its standard normals in
+    sequence, so drawing them at once gives the numbers the stream draws chunk by chunk.
+    """
+    if sensor is None:
+        return np.zeros((1, n_samples, 5))
+    stream = sensor.stream(n)
+    return np.stack([rng.standard_normal((n_samples, 5)) * stream.std for rng in stream.rngs])
+
+
+def _compiled_sampled_run(
+    loop: _DynamicLoop | _KinematicLoop,
+    reference: Reference,
+    x0: np.ndarray,
+    dt: float,
+    n_steps: int,
+    hold: int,
+    out_idx: np.ndarray,
+    sensor: Sensor | None,
+    n_delay: int,
+) -> tuple[tuple[np.ndarray, ...] | None, str]:
+    """``_rk4_sampled`` in the compiled core; ``(None, why)`` when a part has no compiled form."""
+    from nonholo.kernels import compose, jit
+
+    try:
+        make_rate, make_control = loop.compiled_parts()
+    except NotCompilable as exc:
+        return None, str(exc)
+    if not jit.numba_available():
+        return None, "numba cannot be imported (a broken install: pip install --force-reinstall numba)"
+    n = x0.shape[0]
+    dynamic = isinstance(loop, _DynamicLoop)
+    n_meas = 5 if dynamic else 3
+    try:
+        composed = compose.compose_sampled(
+            n, loop.nx - loop.nz, loop.nz, loop.nu, 4 if dynamic else 2, n_meas, make_rate,
+            make_control,
+        )  # fmt: skip
+    except NotCompilable as exc:
+        return None, str(exc)
+    table, idx = _reference_table(reference, loop.plant.com_offset, dt, n_steps, n)
+    n_samples = len(range(0, n_steps, hold)) + (n_steps % hold == 0)
+    noise = _noise(sensor, n, n_samples)
+    out = np.ascontiguousarray(out_idx, dtype=np.int64)
+    result = compose.run_sampled(
+        composed, x0, table, idx, noise, dt, n_steps, hold, n_delay, out, n_meas
+    )
+    return result, ""
+
+
+def _compiled_run(
+    loop: _DynamicLoop | _KinematicLoop,
+    reference: Reference,
+    x0: np.ndarray,
+    dt: float,
+    n_steps: int,
+    hold: int | None,
+    out_idx: np.ndarray,
+) -> tuple[tuple[np.ndarray, np.ndarray, int] | None, str]:
+    """``simulate._rk4`` in the compiled core; ``(None, why)`` when a part has no compiled form."""
+    from nonholo.kernels import compose, jit
+
+    try:
+        make_rate, make_control = loop.compiled_parts()
+    except NotCompilable as exc:
+        return None, str(exc)
+    if not jit.numba_available():
+        return None, "numba cannot be imported (a broken install: pip install --force-reinstall numba)"
+    n = x0.shape[0]
+    plant_nx = loop.nx - loop.nz
+    zdot_row = 4 if isinstance(loop, _DynamicLoop) else 2
+    try:
+        composed = compose.compose(
+            n, plant_nx, loop.nz, loop.nu, zdot_row, make_rate, make_control, hold is None
+        )
+    except NotCompilable as exc:
+        return None, str(exc)
+    table, idx = _reference_table(reference, loop.plant.com_offset, dt, n_steps, n)
+    out = np.ascontiguousarray(out_idx, dtype=np.int64)
+    X, U, threads = composed.run(x0, table, idx, dt, n_steps, hold or 0, out)
+    return (X, U, threads), ""
+
+
 def _rk4(
     loop: _DynamicLoop | _KinematicLoop,
     ref: RefSample,
@@ -795,7 +973,7 @@ def raise_first_nonfinite(t: float, checks: list[tuple[np.ndarray, list[str]]]) 
             robot, col = (int(i) for i in np.argwhere(bad)[0])
             raise SimulationError(
                 f"simulation became non-finite at t = {t:.6g} s: {names[col]} of robot {robot} "
-                f"is {arr[robot, col]!r}",
+                f"is {show(arr[robot, col])}",
                 time=float(t),
                 robot=robot,
                 quantity=names[col],
