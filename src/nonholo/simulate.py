@@ -155,6 +155,12 @@ class _KinematicLoop:
         return self.plant.kinematics(x, u)
 
 
+def _label(loop: _DynamicLoop | _KinematicLoop, n: int) -> str:
+    """The loop as the "compiling ..." notice names it."""
+    robots = "one robot" if n == 1 else "a batch"
+    return f"the loop {type(loop.plant).__name__} + {_describe(loop.controller)} ({robots})"
+
+
 def _describe(obj: Any) -> str:
     """``Backstepping(VelocityGain, model=Platform)``-style name of a composite component."""
     parts = [
@@ -676,7 +682,7 @@ def _compiled_sampled_run(
     try:
         composed = compose.compose_sampled(
             n, loop.nx - loop.nz, loop.nz, loop.nu, 4 if dynamic else 2, n_meas, make_rate,
-            make_control,
+            make_control, label=_label(loop, n) + " with a sampled controller",
         )  # fmt: skip
     except NotCompilable as exc:
         return None, str(exc)
@@ -713,8 +719,9 @@ def _compiled_run(
     zdot_row = 4 if isinstance(loop, _DynamicLoop) else 2
     try:
         composed = compose.compose(
-            n, plant_nx, loop.nz, loop.nu, zdot_row, make_rate, make_control, hold is None
-        )
+            n, plant_nx, loop.nz, loop.nu, zdot_row, make_rate, make_control, hold is None,
+            label=_label(loop, n),
+        )  # fmt: skip
     except NotCompilable as exc:
         return None, str(exc)
     table, idx = _reference_table(reference, loop.plant.com_offset, dt, n_steps, n)

@@ -193,6 +193,7 @@ def compose(
     make_control: Callable[[Builder], Emitter],
     every_stage: bool,
     width: int | None = None,
+    label: str = "a closed loop of the simulation core",
 ) -> Composed:
     """Generate, compile (or load from the cache) and return the closed loop of a combination.
 
@@ -216,6 +217,8 @@ def compose(
         Evaluate the controller at every RK4 stage, or (False) hold it over ``hold`` steps.
     width : int, optional
         Robots per chunk; default :func:`chunk_width` of n.
+    label : str
+        What the loop is, for the "compiling ..." notice of its first run.
 
     Notes
     -----
@@ -303,7 +306,7 @@ def compose(
         steps=steps,
         final_control=_block(final_control, 8),
     )
-    module, key = _load(source)
+    module, key = _load(source, label=label)
     return Composed(module, prow, np.ascontiguousarray(P), nx, nu, key, width, tuple(b.arrays))
 
 
@@ -317,6 +320,7 @@ def compose_sampled(
     make_rate: Callable[[Builder], Emitter],
     make_control: Callable[[Builder], Emitter],
     width: int | None = None,
+    label: str = "a closed loop of the simulation core",
 ) -> Composed:
     """The closed loop under a sampled controller: ``simulate._rk4_sampled``, compiled.
 
@@ -370,10 +374,8 @@ def compose_sampled(
         ref_rows=REF_ROWS,
         stages=_block(stages, 8),
     )
-    module, key = _load(source)
-    return Composed(
-        module, prow, np.ascontiguousarray(P), nx, nu, key, width, tuple(b.arrays)
-    )
+    module, key = _load(source, label=label)
+    return Composed(module, prow, np.ascontiguousarray(P), nx, nu, key, width, tuple(b.arrays))
 
 
 def run_sampled(
@@ -449,7 +451,7 @@ def evaluator(
         ROUT=ROUT,
         ref_rows=REF_ROWS,
     )
-    module, _ = _load(source)
+    module, _ = _load(source, label="a compiled form under test")
 
     def run(t: float, X: np.ndarray, REF: np.ndarray) -> np.ndarray:
         result = np.empty((n, n_out))
@@ -487,7 +489,7 @@ def tabulator(
     source = _TABLE_TEMPLATE.format(
         imports=_imports(b), functions=functions, rows=b.next_row, n=n, ref_rows=REF_ROWS
     )
-    module, _ = _load(source)
+    module, _ = _load(source, label="a reference's compiled sampler")
 
     def run(times: np.ndarray) -> np.ndarray:
         table = np.empty((n, times.size, REF_ROWS))
@@ -511,7 +513,9 @@ def _resolve(module: str, name: str) -> Any:
     return jit.dispatcher(getattr(sys.modules[module], name))
 
 
-def _load(source: str, prefix: str = "loop") -> tuple[ModuleType, str]:
+def _load(
+    source: str, prefix: str = "loop", label: str = "a closed loop of the simulation core"
+) -> tuple[ModuleType, str]:
     """Write ``source`` to the cache (atomically), import it; ``(module, key)``."""
     jit.ensure_compiled()
     key = hashlib.sha256((source + jit._source_key()).encode()).hexdigest()[:20]
@@ -536,10 +540,27 @@ def _load(source: str, prefix: str = "loop") -> tuple[ModuleType, str]:
     sys.modules[name] = module
     spec.loader.exec_module(module)
     _LOADED[key] = module
+    entry = next(
+        getattr(module, f) for f in ("chunk", "evaluate", "tabulate") if hasattr(module, f)
+    )
+    if not _on_disk(entry):
+        from nonholo._progress import compiling
+
+        compiling(label)
     return module, key
 
 
-def _load(source: str, prefix: str = "loop") -> tuple[ModuleType, str]:
+def _on_disk(dispatcher: Any) -> bool:
+    """Whether numba's cache holds compiled code of ``dispatcher`` (an index file exists)."""
+    try:
+        return os.path.exists(dispatcher._cache._cache_file._index_path)
+    except AttributeError:  # numba's internals moved: say nothing rather than guess
+        return True
+
+
+def _load(
+    source: str, prefix: str = "loop", label: str = "a closed loop of the simulation core"
+) -> tuple[ModuleType, str]:
     """Write ``source`` to the cache (atomically), import it; ``(module, key)``."""
     jit.ensure_compiled()
     key = hashlib.sha256((source + jit._source_key()).encode()).hexdigest()[:20]
@@ -564,7 +585,22 @@ def _load(source: str, prefix: str = "loop") -> tuple[ModuleType, str]:
     sys.modules[name] = module
     spec.loader.exec_module(module)
     _LOADED[key] = module
+    entry = next(
+        getattr(module, f) for f in ("chunk", "evaluate", "tabulate") if hasattr(module, f)
+    )
+    if not _on_disk(entry):
+        from nonholo._progress import compiling
+
+        compiling(label)
     return module, key
+
+
+def _on_disk(dispatcher: Any) -> bool:
+    """Whether numba's cache holds compiled code of ``dispatcher`` (an index file exists)."""
+    try:
+        return os.path.exists(dispatcher._cache._cache_file._index_path)
+    except AttributeError:  # numba's internals moved: say nothing rather than guess
+        return True
 
 
 _HEADER = """\
@@ -660,7 +696,7 @@ def evaluate(t, X_in, REF, P, prow, out, arrays):
 
 _TABLE_TEMPLATE = (
     _HEADER
-    + '''@numba.njit(**_JIT)
+    + """@numba.njit(**_JIT)
 def tabulate(times, P, prow, table, arrays):
     Wf = np.zeros({rows} * {n})
     W = numba.carray(data_pointer(Wf), ({rows}, {n}))
@@ -672,7 +708,7 @@ def tabulate(times, P, prow, table, arrays):
         for j in range({n}):
             for a in range({ref_rows}):
                 table[j, r, a] = W[a, j]
-'''
+"""
 )
 
 _SAMPLED_TEMPLATE = (
