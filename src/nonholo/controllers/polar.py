@@ -80,7 +80,7 @@ import numpy as np
 
 from nonholo._validation import set_positive_params
 from nonholo.controllers.base import KinematicController
-from nonholo.kernels.builder import Builder
+from nonholo.kernels.builder import Builder, law_emitters
 from nonholo.kernels.jit import kernel
 from nonholo.kernels.mathlib import sincos
 from nonholo.references.base import RefSample
@@ -249,11 +249,7 @@ class PolarPosture(KinematicController):
     ) -> Callable[[str, int, int, int], None]:
         """Compiled twin of :meth:`command`: ``emit(t, q, ref, out)`` writes ``V_c`` (2 rows)."""
         p = self.pack(b, com_offset)
-
-        def emit(t: str, q: int, ref: int, out: int) -> None:
-            b.call(_command, q, ref, p, out)
-
-        return emit
+        return law_emitters(b, p, _command, _command_rate)[0]
 
     def compile_command_rate(
         self, b: Builder, com_offset: float | np.ndarray
@@ -261,11 +257,7 @@ class PolarPosture(KinematicController):
         """Compiled twin of :meth:`command_rate`: ``emit(t, q, V, ref, out)`` writes
         ``(v_c, w_c, v_c_dot, w_c_dot)`` (4 rows)."""
         p = self.pack(b, com_offset)
-
-        def emit(t: str, q: int, V: int, ref: int, out: int) -> None:
-            b.call(_command_rate, q, V, ref, p, out)
-
-        return emit
+        return law_emitters(b, p, _command, _command_rate)[1]
 
     def lyapunov(self, e: np.ndarray) -> np.ndarray:
         r"""(P4): :math:`(\lambda\rho^2 + \alpha^2 + h\theta^2)/2` of the axle-midpoint error, (...,)."""

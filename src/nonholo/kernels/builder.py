@@ -22,7 +22,7 @@ import numpy as np
 
 from nonholo.kernels.jit import _OPTIONS, kernel
 
-__all__ = ["Builder", "NotCompilable", "compiled_method", "copy2"]
+__all__ = ["Builder", "NotCompilable", "compiled_method", "copy2", "law_emitters"]
 
 #: Rows of the reference block at one time: position, heading, its cosine and sine, V_r, dV_r.
 REF_X, REF_Y, REF_TH, REF_COS, REF_SIN, REF_V, REF_W, REF_DV, REF_DW = range(9)
@@ -113,6 +113,29 @@ def compiled_method(obj: Any, compiled_name: str, *numpy_names: str) -> Any:
     if owner is None or any(_owner(type(obj), name) is not owner for name in numpy_names):
         return None
     return getattr(obj, compiled_name)
+
+
+def law_emitters(
+    b: Builder,
+    p: int,
+    command: Callable[..., Any],
+    command_rate: Callable[..., Any],
+    with_time: bool = False,
+) -> tuple[Callable[..., None], Callable[..., None]]:
+    """The emitters of a velocity law whose kernels take ``(q, [V,] ref, p, out[, t])``.
+
+    Returns ``(emit_command(t, q, ref, out), emit_command_rate(t, q, V, ref, out))``, calling
+    the law's kernels ``command`` and ``command_rate`` with its parameters packed at row ``p``
+    (and the time, for a time-varying law).
+    """
+
+    def emit_command(t: str, q: Any, ref: Any, out: Any) -> None:
+        b.call(command, q, ref, p, out, *((t,) if with_time else ()))
+
+    def emit_command_rate(t: str, q: Any, V: Any, ref: Any, out: Any) -> None:
+        b.call(command_rate, q, V, ref, p, out, *((t,) if with_time else ()))
+
+    return emit_command, emit_command_rate
 
 
 @kernel
