@@ -93,7 +93,7 @@ def test_the_estimate_bounds_what_a_run_really_allocates() -> None:
     res = sc.run(dt=dt)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
-    assert res.info["kernel"] == "numba"
+    assert res.info["kernel"] == "compiled"
     assert est.total >= 0.9 * peak  # the arrays that scale with the run are all counted
     assert est.total < 4 * peak  # and not wildly over
 

@@ -32,7 +32,7 @@ def test_a_present_module_is_returned() -> None:
 
 def test_the_extra_is_read_from_pyproject() -> None:
     names = testdeps.extra_distributions(ROOT / "pyproject.toml")
-    assert {"pytest", "pytest-xdist", "sympy", "numba", "control", "dask", "pin"} <= set(names)
+    assert {"pytest", "pytest-xdist", "sympy", "control", "dask", "pin"} <= set(names)
 
 
 def test_ci_stops_the_session_when_the_extra_is_incomplete(

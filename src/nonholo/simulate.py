@@ -633,14 +633,18 @@ def _reference_table(
 
         return compose.tabulator(uniq, lambda b: sample(b, uniq))(t), idx
     table = np.empty((uniq.size, t.size, 9))
+    block = 1 << 15  # times a sample call: its temporaries stay small beside the table
     for o, offset in enumerate(uniq):
-        s = sample_for(reference, t, float(offset))
-        q_r = np.broadcast_to(np.asarray(s.q_r, dtype=float), (t.size, 3))
-        table[o, :, :3] = q_r
-        table[o, :, 3] = np.cos(q_r[:, 2])
-        table[o, :, 4] = np.sin(q_r[:, 2])
-        table[o, :, 5:7] = np.broadcast_to(np.asarray(s.V_r, dtype=float), (t.size, 2))
-        table[o, :, 7:9] = np.broadcast_to(np.asarray(s.dV_r, dtype=float), (t.size, 2))
+        for lo in range(0, t.size, block):
+            tb = t[lo : lo + block]
+            s = sample_for(reference, tb, float(offset))
+            q_r = np.broadcast_to(np.asarray(s.q_r, dtype=float), (tb.size, 3))
+            rows = table[o, lo : lo + block]
+            rows[:, :3] = q_r
+            rows[:, 3] = np.cos(q_r[:, 2])
+            rows[:, 4] = np.sin(q_r[:, 2])
+            rows[:, 5:7] = np.broadcast_to(np.asarray(s.V_r, dtype=float), (tb.size, 2))
+            rows[:, 7:9] = np.broadcast_to(np.asarray(s.dV_r, dtype=float), (tb.size, 2))
     return table, idx
 
 
