@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -141,11 +142,14 @@ def test_a_robot_gives_the_same_bits_alone_in_a_batch_and_on_any_thread_count(
 def test_overflow_is_reported_as_simulation_error_not_a_crash() -> None:
     # v w overflows in the Coriolis term: the loop must carry inf/nan out, not raise.
     plant = nh.Platform(PAPER.replace(com_offset=0.3))
-    with pytest.raises(nh.SimulationError, match="non-finite"):
+    with pytest.raises(nh.SimulationError, match="non-finite") as err:
         nh.simulate(
             plant, _backstepping(plant), CIRCLE, (0.0, 0.0, 0.0), V0=(1e200, 1e200),
             t_final=0.1, dt=1e-3, fast=True,
         )  # fmt: skip
+    # in the user's language: a plain number, not numpy's repr
+    assert re.search(r" is (nan|inf|-inf)$", str(err.value)), str(err.value)
+    assert "np.float64" not in str(err.value)
 
 
 # ---------------------------------------------------------------------- kinematic loop

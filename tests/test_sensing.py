@@ -221,7 +221,7 @@ def test_bad_sensors_are_refused(kwargs, pattern) -> None:
         ({"sensor": 1.0}, r"sensor = 1.0: must be a nonholo.sensing.Sensor or None"),
         (
             {"sensor": Sensor(seed=np.array([1, 2, 3]))},
-            r"batch sizes disagree: .* lengths \[1, 3\]|batch sizes disagree: .* \[2, 3\]",
+            r"batch sizes disagree: q0 has 2 robots; sensor(\.seed)? has 3",
         ),
     ],
 )

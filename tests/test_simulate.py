@@ -338,8 +338,13 @@ def test_bad_simulate_arguments_raise(kwargs, pattern):
 @pytest.mark.parametrize(
     ("q0", "V0", "mass", "pattern"),
     [
-        (np.zeros((3, 3)), np.zeros((4, 2)), 10.0, r"batch sizes.*\[3, 4\]"),
-        (np.zeros((3, 3)), None, np.ones(5), r"batch sizes.*\[3, 5\]"),
+        (
+            np.zeros((3, 3)),
+            np.zeros((4, 2)),
+            10.0,
+            r"batch sizes disagree: q0 has 3 robots; V0 has 4",
+        ),
+        (np.zeros((3, 3)), None, np.ones(5), r"q0 has 3 robots; plant.params.mass has 5"),
         (np.zeros(2), None, 10.0, r"q0.*3 entries"),
         (np.zeros((2, 2, 3)), None, 10.0, r"q0.*shape"),
         ((0.0, float("nan"), 0.0), None, 10.0, r"q0.*finite"),

@@ -34,7 +34,14 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from nonholo import _memory
-from nonholo._validation import check_vector, controller_expected, positive_number, show
+from nonholo._validation import (
+    batch_size,
+    check_vector,
+    controller_expected,
+    per_robot_lengths,
+    positive_number,
+    show,
+)
 from nonholo.controllers.base import KinematicController, TorqueController
 from nonholo.exceptions import SimulationError
 from nonholo.kernels.builder import NotCompilable, compiled_method
@@ -456,14 +463,15 @@ def simulate(
     q0a = check_vector("q0", q0, 3)
     if q0a.ndim > 2:
         raise ValueError(f"q0 has shape {q0a.shape}: must be (3,) or (N, 3)")
-    sizes = _batch_size(plant) | _batch_size(controller)
+    seen: set[int] = set()
+    lengths = {"q0": q0a.shape[0]} if q0a.ndim == 2 else {}
+    lengths |= per_robot_lengths(plant, "plant", seen)
+    lengths |= per_robot_lengths(controller, "controller", seen)
     if sensor is not None:
-        sizes |= _batch_size(sensor)
-    if q0a.ndim == 2:
-        sizes.add(q0a.shape[0])
+        lengths |= per_robot_lengths(sensor, "sensor", seen)
     V0a = np.zeros(2) if V0 is None else check_vector("V0", V0, 2)
     if V0a.ndim == 2:
-        sizes.add(V0a.shape[0])
+        lengths["V0"] = V0a.shape[0]
     if V0a.ndim > 2:
         raise ValueError(f"V0 has shape {V0a.shape}: must be (2,) or (N, 2)")
     z0a = None
@@ -474,16 +482,10 @@ def simulate(
         if z0a.ndim > 2:
             raise ValueError(f"z0 has shape {z0a.shape}: must be (n_states,) or (N, n_states)")
         if z0a.ndim == 2:
-            sizes.add(z0a.shape[0])
-    if len(sizes) > 1:
-        raise ValueError(
-            f"batch sizes disagree: q0, V0, z0 and the per-robot parameter arrays have lengths "
-            f"{sorted(sizes)}; they must all be the same N"
-        )
-    if 0 in sizes:
-        raise ValueError("q0 (or a per-robot parameter) holds no robot: a batch needs N >= 1")
-    batched = bool(sizes)
-    n = sizes.pop() if sizes else 1
+            lengths["z0"] = z0a.shape[0]
+    n_batch = batch_size(lengths)  # one message naming every argument with its length
+    batched = n_batch is not None
+    n = n_batch or 1
     x0 = np.zeros((n, loop.nx))
     x0[:, :3] = q0a
     if isinstance(loop, _DynamicLoop):
