@@ -167,7 +167,7 @@ def test_kinematic_loop_matches_numpy(error_point: str) -> None:
 # ---------------------------------------------------------------------- pieces and scope
 def test_sincos_is_within_an_ulp_of_libm_and_nan_for_nan_and_inf() -> None:
     # The compiled forms' own sine and cosine (vectorisable, unlike libm's): the reduction is
-    # exact up to SINCOS_MAX and libm's beyond, so the error stays at the polynomial's.
+    # exact up to SINCOS_MAX, so the error stays at the polynomial's.
     jit.ensure_compiled()
     rng = np.random.default_rng(5)
     quarter_turns = np.arange(-8, 9) * (math.pi / 2)
@@ -176,7 +176,7 @@ def test_sincos_is_within_an_ulp_of_libm_and_nan_for_nan_and_inf() -> None:
             rng.uniform(-4.0, 4.0, 2000),
             rng.uniform(-1e3, 1e3, 2000),
             rng.uniform(-1.5e6, 1.5e6, 2000),
-            rng.uniform(1e6, 1e9, 200),  # libm's
+            rng.uniform(1e6, 8e8, 200),  # up to SINCOS_MAX: the three-part reduction
             quarter_turns,
             np.nextafter(quarter_turns, 10.0),
             quarter_turns + math.pi / 4,  # where the reduced argument is largest
@@ -191,14 +191,14 @@ def test_sincos_is_within_an_ulp_of_libm_and_nan_for_nan_and_inf() -> None:
 
 
 @pytest.mark.parametrize("loop", ["dynamic", "kinematic"])
-def test_headings_beyond_the_polynomial_range_match_numpy(loop: str) -> None:
-    # One robot starts 2e6 rad round: its sine and cosine are libm's, the other robots' the
-    # polynomial's. Its heading carries 2.3e-10 rad of rounding (an ulp), which numpy's wrapped
-    # e3 passes on and the compiled identity does not: the two agree to a few of those.
+def test_large_headings_match_numpy(loop: str) -> None:
+    # One robot starts 2e6 rad round (past the two-part reduction's range, inside the
+    # three-part one's). Its heading carries 2.3e-10 rad of rounding (an ulp), which numpy's
+    # wrapped e3 passes on and the compiled identity does not: the two agree to a few of those.
     n = compose.CHUNK + 3
     q0 = np.array([-1.0, -1.0, 0.0]) + np.random.default_rng(9).normal(0.0, 0.3, (n, 3))
     q0[1, 2] += 2e6
-    assert abs(q0[1, 2]) > mathlib.SINCOS_MAX
+    assert 1.6e6 < abs(q0[1, 2]) < mathlib.SINCOS_MAX
     if loop == "dynamic":
         plant = nh.Platform(PAPER.replace(com_offset=0.3))
         ctrl = _backstepping(plant)

@@ -3,9 +3,9 @@
 Components call :func:`sincos` instead of ``math.cos``/``math.sin`` in their compiled forms:
 LLVM cannot vectorise a loop over robots that calls libm (numba has vector versions only with
 Intel's SVML, which the llvmlite wheels are not built for), and this polynomial is a plain
-function of its argument. It agrees with libm within 1.2e-16 for |a| < 1.6e6, so a compiled
-form and its numpy form (which uses libm through numpy) agree to ~1e-15 relative, not bit for
-bit. Beyond :data:`SINCOS_MAX` it takes libm's values.
+function of its argument. It agrees with libm within 1.2e-16 for |a| < :data:`SINCOS_MAX`
+(8e8 rad), so a compiled form and its numpy form (which uses libm through numpy) agree to
+~1e-15 relative, not bit for bit.
 """
 
 from __future__ import annotations
@@ -24,28 +24,28 @@ __all__ = ["SINCOS_MAX", "sincos"]
 # do with libm's sin and cos (numba has vector versions only with Intel's SVML, which the
 # llvmlite wheels are not built for).
 _TWO_OVER_PI = 6.36619772367581382433e-01
-_PIO2_HI = 1.57079632673412561417e00  # the first 33 bits of pi/2: n * _PIO2_HI is exact
-_PIO2_LO = 6.07710050650619224932e-11  # pi/2 - _PIO2_HI
+# pi/2 in three parts, the first two of 24 bits: n * _PIO2_1 and n * _PIO2_2 are exact for
+# |n| < 2**29, so the reduction is accurate to an ulp of r up to |a| ~ 8e8 rad.
+_PIO2_1 = 1.5707963705062866
+_PIO2_2 = -4.371138828673793e-08
+_PIO2_3 = -1.7151244994428829e-15
 _S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04
 _S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10
 _C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05
 _C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11
 
-#: Largest |a| (rad) for which :func:`sincos` takes its own polynomial: the reduction is exact
-#: up to 2**20 quarter turns (1.6e6 rad); above, libm's sine and cosine.
-SINCOS_MAX = 1e6
+#: Largest |a| (rad) for which :func:`sincos` is within 1.2e-16 of libm: 2**29 quarter turns
+#: (8.4e8 rad, 1.3e8 turns of a heading). There is no branch to libm beyond it: a call in the
+#: loop over robots, even one never taken, stops LLVM vectorising that loop.
+SINCOS_MAX = 8e8
 
 
 @kernel
 def sincos(a):
-    """``(cos a, sin a)`` within 1.2e-16 of libm for ``|a| < 1.6e6``; nan for a nan or an inf.
-
-    Beyond :data:`SINCOS_MAX` libm's (the two-constant reduction is no longer exact there).
-    """
-    if abs(a) > SINCOS_MAX:
-        return math.cos(a), math.sin(a)
+    """``(cos a, sin a)`` within 1.2e-16 of libm for ``|a| <`` :data:`SINCOS_MAX`; nan for a
+    nan or an inf."""
     n = np.rint(a * _TWO_OVER_PI)  # a = n pi/2 + r, |r| <= pi/4
-    r = (a - n * _PIO2_HI) - n * _PIO2_LO
+    r = ((a - n * _PIO2_1) - n * _PIO2_2) - n * _PIO2_3
     z = r * r
     w = z * z
     sin_r = r + z * r * (_S1 + z * (_S2 + z * (_S3 + z * _S4) + z * w * (_S5 + z * _S6)))
