@@ -86,6 +86,7 @@ def test_simulate_bad_scenario_exits_2_one_line_nothing_written(
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_unknown_option_exits_2_on_one_line() -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "nonholo.cli", "simulate", "--bogus"],
@@ -108,6 +109,7 @@ def test_simulate_shipped_line_scenario_without_plots(tmp_path: Path) -> None:
     assert not list(out.glob("*.png"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", ["physical", "paper"])
 def test_equations_prints_latex_with_equation_numbers(
     model: str, capsys: pytest.CaptureFixture[str]

@@ -82,6 +82,7 @@ def test_csv_has_a_row_per_controller_and_blank_for_missing_metrics() -> None:
     assert float(rows[0]["peak_torque"]) > 0
 
 
+@pytest.mark.slow
 def test_cli_writes_table_plots_report(tmp_path: Path) -> None:
     sc = tmp_path / "s.toml"
     sc.write_text(TOML)

@@ -55,6 +55,7 @@ def _q0(ref, d) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- adaptive
+@pytest.mark.slow
 @pytest.mark.parametrize("model", ["physical", "paper"])
 def test_adaptive_loop_with_mismatch_matches_numpy(model: str) -> None:
     plant = _plant(model)
@@ -75,6 +76,7 @@ def test_adaptive_loop_with_mismatch_matches_numpy(model: str) -> None:
     assert np.abs(fast.z[:, -1] - fast.z[:, 0]).min() > 1e-3  # every estimate adapted
 
 
+@pytest.mark.slow
 def test_adaptive_loop_in_the_projection_layer_matches_numpy() -> None:
     # the violent start of tests/controllers/test_adaptive.py (the circle from rest) drives
     # the estimates beyond the declared bounds: the projection's branches run in both paths
@@ -116,6 +118,7 @@ def test_adaptive_loop_with_a_held_controller_matches_numpy() -> None:
 
 
 # ---------------------------------------------------------------------- neural
+@pytest.mark.slow
 @pytest.mark.parametrize(("n_grid", "coulomb"), [(3, 0.0), (2, 0.2)])
 def test_neural_loop_with_mismatch_matches_numpy(n_grid: int, coulomb: float) -> None:
     # the nominal model lacks (or misjudges) the plant's friction; kz > 0 runs the

@@ -48,11 +48,13 @@ def _backstepping(plant, law=None, model=None, k4=10.0):
 @pytest.mark.parametrize(
     ("model", "d"), [("physical", 0.0), ("physical", 0.3), ("paper", 0.0), ("paper", 0.3)]
 )
+@pytest.mark.slow
 def test_dynamic_loop_matches_numpy(model: str, d: float) -> None:
     plant = nh.Platform(PAPER.replace(com_offset=d, friction=0.05), model=model)
     _assert_same(*_both(plant, _backstepping(plant), t_final=1.0, dt=1e-3))
 
 
+@pytest.mark.slow
 def test_coulomb_friction_and_mismatched_model_match_numpy() -> None:
     plant = nh.Platform(PAPER.replace(com_offset=0.3, friction=0.1, coulomb=0.4))
     model = nh.Platform(

@@ -86,6 +86,7 @@ def test_law_on_the_kinematic_platform_matches_numpy(name: str) -> None:
     _assert_same(*_both(plant, law, ref, q0))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", LAWS)
 def test_law_backstepped_on_the_platform_matches_numpy(name: str) -> None:
     rng = _rng()

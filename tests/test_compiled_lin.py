@@ -61,6 +61,7 @@ def test_lqr_on_a_kinematic_platform_matches_numpy() -> None:
     _assert_same(*_both(nh.KinematicPlatform(com_offset=d), law, FIG8, q0, t_final=1.0, dt=1e-3))
 
 
+@pytest.mark.slow
 def test_lqr_through_backstepping_matches_numpy() -> None:
     rng = np.random.default_rng(5)
     plant = nh.Platform(PLANT.replace(mass=rng.uniform(8, 12, 3), friction=rng.uniform(0, 0.1, 3)))
@@ -69,6 +70,7 @@ def test_lqr_through_backstepping_matches_numpy() -> None:
     _assert_same(*_both(plant, ctrl, FIG8, q0, V0=(0.1, 0.0), t_final=1.0, dt=1e-3))
 
 
+@pytest.mark.slow
 def test_hinf_matches_numpy() -> None:
     plant = nh.Platform(PLANT.replace(mass=np.array([10.0, 11.0, 9.0])))
     model = nh.Platform(PLANT)
@@ -80,6 +82,7 @@ def test_hinf_matches_numpy() -> None:
     _assert_same(fast, slow)
 
 
+@pytest.mark.slow
 def test_path_following_on_a_kinematic_platform_matches_numpy() -> None:
     ref = PathReference(SPLINE, 1.0)
     law = PathFollowing(SPLINE, speed=np.array([1.0, 0.8, 1.2]), k2=np.array([1.0, 2.0, 0.5]))
@@ -88,6 +91,7 @@ def test_path_following_on_a_kinematic_platform_matches_numpy() -> None:
     _assert_same(*_both(plant, law, ref, q0, t_final=1.0, dt=1e-3))
 
 
+@pytest.mark.slow
 def test_path_follow_scenario_matches_numpy() -> None:
     sc = load_scenario(SCENARIOS / "path_follow.toml")
     fast, slow = sc.run(t_final=2.0, fast=True), sc.run(t_final=2.0, fast=False)

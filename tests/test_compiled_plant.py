@@ -45,6 +45,7 @@ def _assert_same(fast, slow) -> None:
 
 
 # ---------------------------------------------------------------------- shipped scenarios
+@pytest.mark.slow
 def test_robust_circle_scenario_runs_compiled() -> None:
     # random disturbance, torque saturation, Coulomb friction the nominal model lacks
     sc = load_scenario(ROOT / "scenarios" / "robust_circle.toml")
@@ -54,6 +55,7 @@ def test_robust_circle_scenario_runs_compiled() -> None:
     assert np.max(np.abs(fast.tau)) > 2.5  # the start-up transient saturates the motors
 
 
+@pytest.mark.slow
 def test_circle_nonideal_scenario_without_sensing_runs_compiled() -> None:
     # the shipped scenario's sensor and delay make the controller sampled (numpy only); without
     # them its plant (random disturbance, DC-motor envelope, Coulomb) and its held controller
@@ -92,6 +94,7 @@ DISTURBANCES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", list(DISTURBANCES))
 def test_batch_with_per_robot_plant_terms_matches_numpy(kind: str) -> None:
     plant = _batch_plant(DISTURBANCES[kind])

@@ -52,6 +52,7 @@ def _setup(name: str, variant: str) -> tuple[nh.Platform, object, object, np.nda
     return nh.Platform(params, model=model_kind), ctrl, sc.reference, q0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", ["study", "paper, tracked point ahead"])
 @pytest.mark.parametrize("name", ["robust_damping", "sliding_mode"])
 def test_robust_law_on_a_mismatched_platform_with_coulomb_friction_matches_numpy(

@@ -241,6 +241,7 @@ def test_tracking_metrics_of_a_known_error():
     assert m["rms_torque"] == pytest.approx(np.sqrt(np.mean(np.r_[np.cos(t) ** 2, 4 + 0 * t])))
 
 
+@pytest.mark.slow
 def test_final_error_of_a_converged_run_is_small():
     res = kinematic_run(t_final=30.0)
     assert res.metrics["final_position_error"] < 1e-6

@@ -156,6 +156,7 @@ def test_energy_change_is_the_integral_of_net_power(model, d):
 
 
 # ---------------------------------------------------------------------- batches
+@pytest.mark.slow
 def test_batch_equals_single_runs_with_per_robot_mass():
     masses = np.array([4.0, 7.0, 11.0, 7.5])
     q0 = np.array([[-1.0, -1.0, 0.0], [0.5, 1.0, 2.0], [1.0, -0.5, -1.0], [0.0, 0.2, 3.0]])

@@ -44,6 +44,7 @@ def test_normal_draws_follow_their_distribution() -> None:
     assert abs(x.mean() - 10.0) < 4 * 0.5 / np.sqrt(N)
 
 
+@pytest.mark.slow
 def test_truncnorm_draws_follow_their_distribution_and_bounds() -> None:
     x = draws({"dist": "truncnorm", "mean": 10.0, "std": 2.0, "low": 9.0, "high": 14.0}, N)
     assert x.min() >= 9.0 and x.max() <= 14.0

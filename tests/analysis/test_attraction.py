@@ -51,6 +51,7 @@ def test_pose_from_error_inverts_tracking_error(rng):
         np.testing.assert_allclose(tracking_error(q, q_r, d, 0.0), e, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_tracking_converges_with_bisection_recovers_an_exponential_decay_boundary():
     # On a straight line with e2 = e3 = 0, Eq. (14) gives e1' = -k1 e1 exactly, so
     # |e(T)| < tol  <=>  |e1(0)| < tol exp(k1 T): a known region for the simulated predicate.

@@ -52,6 +52,7 @@ def test_output_error_decays_exactly_as_exp_minus_kt(d):
     np.testing.assert_allclose(res.H_dot, -2 * 1.5 * res.H, rtol=1e-9, atol=1e-15)
 
 
+@pytest.mark.slow
 def test_heading_follows_the_zero_dynamics_on_a_line():
     # On y = y_r with w_r = 0: e3' = -(v_r / b) sin e3, so tan(e3/2) = tan(e3(0)/2) exp(-v_r t / b).
     b, v_r = 0.5, 1.2

@@ -191,6 +191,7 @@ def test_scheduled_lqr_converges_on_the_figure_eight():
     assert np.linalg.norm(res.e[:, -1], axis=-1).max() < 1e-6
 
 
+@pytest.mark.slow
 def test_backstepping_the_lqr_law_gives_the_exponential_velocity_error():
     # the exact command_rate lets Backstepping follow LQRTracking: V_c - V = exp(-k4 t) (V_c - V)(0).
     # One grid cell, so the gains are smooth in time (across cell boundaries dK/dt jumps and
@@ -236,6 +237,7 @@ def _sigma_max(sys, w):
     return np.linalg.svd(H, compute_uv=False)[:, 0]
 
 
+@pytest.mark.slow
 def test_hinf_l2_gain_is_below_gamma():
     plant = nh.Platform(nh.PlatformParams(**OFFSET))
     d = hinf_design(plant, 2.5, 1.0)
@@ -307,6 +309,7 @@ def test_hinf_nonlinear_loop_follows_the_linear_design_for_small_errors():
 
 
 # ---------------------------------------------------------------------- packaging, scenarios
+@pytest.mark.slow
 def test_import_works_without_python_control_and_names_the_extra():
     code = (
         "import sys; sys.modules['control'] = None; sys.modules['slycot'] = None\n"

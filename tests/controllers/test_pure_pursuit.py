@@ -54,6 +54,7 @@ def test_command_rate_is_the_derivative_along_the_motion(d):
     assert 3.5 < err[1e-4] / err[5e-5] < 4.5
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("ref", "horizon"), [(CIRCLE, 10.0), (Line(speed=1.5), 10.0)], ids=["circle", "line"]
 )

@@ -224,6 +224,7 @@ def test_scenario_builds_the_robust_laws_with_their_keys():
         parse_scenario({**base, "controller": {"torque": "none", "kappa": 1.0}})
 
 
+@pytest.mark.slow
 def test_compare_runs_the_new_controllers_and_reports_their_metrics():
     from nonholo.compare import METRICS, compare, comparison_metrics
     from nonholo.controllers import IOLinearisation, PurePursuit, SlidingMode

@@ -191,6 +191,7 @@ def start_grid(ref, d: float) -> np.ndarray:
     [(Circle(v=2.5, omega=1.0), 8.0), (FigureEight(amplitude=2.0, period=20.0), 20.0)],
     ids=["circle", "figure-eight"],
 )
+@pytest.mark.slow
 def test_kinematic_loop_converges_from_a_grid_of_starts(ref, horizon, d):
     # Measured (dt = 1e-2, k1 = k2 = 2): max |e| over the 27 starts is 7e-4 at 5 s and 4e-6
     # at 8 s on the circle; 6e-3 at 10 s and 1.5e-5 at 20 s on the slower figure eight

@@ -298,6 +298,7 @@ def test_validate_refuses_the_kinematic_loop():
         validate(parse_scenario(data, "kin.toml"))
 
 
+@pytest.mark.slow
 def test_hinge_damping_is_the_viscous_wheel_friction():
     """Constant torques against friction f: v -> tau rho / f, whatever the spin inertia."""
     p = PARAMS.replace(com_offset=0.0, friction=2.0)

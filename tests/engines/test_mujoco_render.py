@@ -71,6 +71,7 @@ def test_mp4_without_ffmpeg_is_refused_before_rendering(saved_run, tmp_path, mon
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(GL_ABSENT, reason="neither libEGL nor libOSMesa is installed")
 def test_cli_animate_mujoco_writes_the_gif_asked_for(saved_run, tmp_path, capsys):
     # The CLI passes --fps as a float and may ask for a GIF while ffmpeg is on PATH.

@@ -104,6 +104,7 @@ def test_the_estimated_threshold_is_where_the_engine_starts_to_slip(tmp_path):
     assert slip[0.95] > 100 * slip[1.01]
 
 
+@pytest.mark.slow
 def test_validate_without_friction_raises_it_and_says_so(tmp_path, caplog):
     """The paper's start (2 s of it): validate picks mu = 15, warns, and the plants agree."""
     sc = load_scenario(_short(tmp_path, PAPER, 2.0))
@@ -141,6 +142,7 @@ def test_given_friction_is_kept_and_divergence_names_slip_and_traction(tmp_path,
     assert any("will slip" in m for m in _warnings(caplog))  # said before the engine ran
 
 
+@pytest.mark.slow
 def test_the_one_flag_remedy_validates(tmp_path, capsys):
     """The remedy the error names, --friction 15, runs the paper's start to the end."""
     path = _short(tmp_path, PAPER, 1.0)

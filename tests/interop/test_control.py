@@ -98,6 +98,7 @@ def test_error_system_linearises_to_the_linear_module_and_closes_the_loop() -> N
     np.testing.assert_allclose(A_cl, analytic_closed_loop(LAW.k1, LAW.k2, LAW.ky), atol=JAC_TOL)
 
 
+@pytest.mark.slow
 def test_kinematic_loop_response_equals_simulate() -> None:
     q0 = np.array([-1.0, -1.0, 0.0])
     tol = {"rtol": 1e-10, "atol": 1e-12}

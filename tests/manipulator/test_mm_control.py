@@ -38,6 +38,7 @@ def _error_trajectory(res, mm):
     return e, e[0], de0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which", ["planar3", "spatial"])
 def test_whole_body_iol_error_follows_the_linear_error_dynamics(make_planar, make_spatial, which):
     mm = make_planar(3) if which == "planar3" else make_spatial()
@@ -51,6 +52,7 @@ def test_whole_body_iol_error_follows_the_linear_error_dynamics(make_planar, mak
     assert res.metrics["max_constraint_residual"] < 1e-12
 
 
+@pytest.mark.slow
 def test_decentralized_law_decouples_platform_and_arm(make_planar):
     mm = make_planar(2)
     law = DecentralizedTracking(
@@ -127,6 +129,7 @@ def test_reach_beyond_the_workspace_moves_the_base(make_planar):
     assert res.manipulability[-1] > 0.9 * w_max
 
 
+@pytest.mark.slow
 def test_joint_limits_are_reported(make_planar):
     from nonholo.manipulator import MobileManipulator, PlanarArm
 
@@ -174,6 +177,7 @@ def test_bad_closed_loop_arguments(make_planar):
         nh.simulate(mm, law2, ref, np.zeros(5), t_final=0.1, dt=0.01)
 
 
+@pytest.mark.slow
 def test_kernel_and_numpy_loops_agree(make_spatial):
     mm = make_spatial()
     law = WholeBodyIOL(mm)

@@ -125,6 +125,7 @@ def test_reduced_dynamics_agrees_with_its_parts(robot, rng):
     np.testing.assert_allclose(b_t, robot.reduced_bias(q, nu), atol=1e-12)
 
 
+@pytest.mark.slow
 def test_energy_is_conserved_without_input(robot, rng, rk4):
     """No torque, no friction: kinetic (+ potential, with gravity) energy stays constant."""
     q0, nu0 = _random_state(robot, rng, n=3)

@@ -29,6 +29,7 @@ T_GRID = np.linspace(0.0, 50.0, 20_001)
     n=st.integers(1, 64),
     seed=st.integers(0, 2**32),
 )
+@pytest.mark.slow
 def test_random_disturbance_never_exceeds_its_bound(bound, bandwidth, n, seed) -> None:
     d = RandomDisturbance(bound=bound, bandwidth=bandwidth, n_components=n, seed=seed)
     freq, _, amp = d.components

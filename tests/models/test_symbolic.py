@@ -145,6 +145,7 @@ def test_numeric_method_matches_derivation(case: Case, method: str) -> None:
     assert_close(numeric(case), expected)
 
 
+@pytest.mark.slow
 def test_kinetic_energy_matches_derivation(case: Case) -> None:
     q_dot = np.einsum("...ij,...j->...i", case.eqs.evaluate("S", case.params, q=case.q), case.V)
     expected = case.eqs.evaluate("kinetic_energy", case.params, q=case.q, q_dot=q_dot)
@@ -389,6 +390,7 @@ def test_evaluate_every_quantity_has_documented_shape() -> None:
         assert np.all(np.isfinite(out)), name
 
 
+@pytest.mark.slow
 def test_models_package_does_not_import_sympy() -> None:
     code = "import sys, nonholo.models; print('sympy' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -112,6 +112,7 @@ def test_extensions_continue_straight_along_the_end_tangents():
 
 
 # ---------------------------------------------------------------------- projection
+@pytest.mark.slow
 def test_projection_is_the_closest_point_against_brute_force(path, rng):
     lo, hi = _span(path)
     pts = path.point(rng.uniform(lo, hi, 150))

@@ -267,6 +267,7 @@ def test_mp4_through_ffmpeg(tmp_path: Path) -> None:
         assert int(probe.stdout.strip()) == 11  # 1 s at 10 fps, both ends
 
 
+@pytest.mark.slow
 def test_cli_animate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     npz = _synthetic(tmp_path / "r.npz", np.linspace(0, 1, 6))
     out = tmp_path / "sub" / "run.gif"
