@@ -11,24 +11,11 @@ import numpy as np
 import pytest
 
 from nonholo.cli import main
+from scenario_text import SHORT
 from testdeps import require
 
 ROOT = Path(__file__).parents[1]
 
-SHORT = """
-[platform]
-mass = 10.0
-inertia = 5.0
-[reference]
-type = "circle"
-[controller]
-k1 = 2.0
-k2 = 2.0
-k4 = 10.0
-[simulation]
-t_final = 2.0
-dt = 0.01
-"""
 
 
 @pytest.mark.slow

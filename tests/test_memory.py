@@ -12,23 +12,10 @@ import pytest
 import nonholo._memory as memory
 from nonholo.cli import main
 from nonholo.scenario import load_scenario
+from scenario_text import SHORT
 
 ROOT = Path(__file__).parents[1]
 
-SHORT = """
-[platform]
-mass = 10.0
-inertia = 5.0
-[reference]
-type = "circle"
-[controller]
-k1 = 2.0
-k2 = 2.0
-k4 = 10.0
-[simulation]
-t_final = 2.0
-dt = 0.01
-"""
 
 
 def test_the_issue_horizon_is_refused_at_once_on_a_24_gib_machine(
