@@ -14,6 +14,7 @@ from nonholo.controllers.linear import (
     linearised_error_dynamics,
     lqr_gain,
 )
+from nonholo.controllers.mppi import MPPI
 from nonholo.controllers.neural import NeuralCompensator
 from nonholo.controllers.open_loop import ConstantTorque, ConstantVelocity
 from nonholo.controllers.path_following import PathFollowing
@@ -25,6 +26,7 @@ from nonholo.controllers.sliding_mode import SlidingMode
 from nonholo.controllers.velocity_gain import VelocityGain
 
 __all__ = [
+    "MPPI",
     "AdaptiveBackstepping",
     "Backstepping",
     "ConstantTorque",
