@@ -35,6 +35,7 @@ from nonholo.models.kinematic import KinematicPlatform
 from nonholo.models.platform import Platform
 from nonholo.results import SimResult
 from nonholo.scenario import KINEMATIC_LAWS, TORQUE_LAWS, Entry, Scenario, _Reader
+from nonholo.viz.plots import draw_obstacles
 from nonholo.viz.style import RC, new_figure
 
 __all__ = [
@@ -113,6 +114,8 @@ def velocity_law_builder(name: str) -> Builder:
         law = _scenario_law(sc)
         if _compare_table(sc, name) or not _is_instance(law, entry.factory):
             extra = {"reference": sc.reference} if entry.needs_reference else {}
+            if entry.needs_obstacles:
+                extra |= {"obstacles": sc.obstacles, "span": sc.sim["t_final"]}
             law = _build(sc, name, entry, **extra)
         return _in_scenario_loop(sc, law)
 
@@ -196,6 +199,7 @@ CONTROLLERS: dict[str, Builder] = {
     "neural": torque_law_builder("neural"),
     "io_linearisation": velocity_law_builder("io_linearisation"),
     "pure_pursuit": velocity_law_builder("pure_pursuit"),
+    "mppi": velocity_law_builder("mppi"),
 }
 
 #: Metric key -> (column label, unit).
@@ -210,7 +214,14 @@ METRICS = {
     "actuator_energy": ("actuator energy", "J"),
     "attraction_min": ("region of attraction, min over directions", "m"),
     "attraction_max": ("region of attraction, max over directions", "m"),
+    "min_clearance": ("min obstacle clearance", "m"),
 }
+#: Columns shown only when some run has them (a scenario with obstacles).
+_OPTIONAL = ("min_clearance",)
+
+
+def _columns(metrics: dict[str, dict[str, float]]) -> list[str]:
+    return [k for k in METRICS if k not in _OPTIONAL or any(k in row for row in metrics.values())]
 
 
 def compare(
@@ -346,10 +357,11 @@ def _fmt(x: float) -> str:
 
 def comparison_markdown(metrics: dict[str, dict[str, float]]) -> str:
     """The metrics as a Markdown table, one row per controller."""
-    head = ["controller"] + [f"{lab} ({unit})" for lab, unit in METRICS.values()]
+    keys = _columns(metrics)
+    head = ["controller"] + [f"{METRICS[k][0]} ({METRICS[k][1]})" for k in keys]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, row in metrics.items():
-        cells = [_fmt(row.get(k, float("nan"))) for k in METRICS]
+        cells = [_fmt(row.get(k, float("nan"))) for k in keys]
         lines.append("| " + " | ".join([name, *cells]) + " |")
     return "\n".join(lines)
 
@@ -358,11 +370,12 @@ def comparison_csv(metrics: dict[str, dict[str, float]]) -> str:
     """The metrics as CSV (empty cells for metrics a run does not have)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["controller", *METRICS])
+    keys = _columns(metrics)
+    w.writerow(["controller", *keys])
     for name, row in metrics.items():
         w.writerow(
             [name]
-            + ["" if math.isnan(v := row.get(k, float("nan"))) else f"{v:.10g}" for k in METRICS]
+            + ["" if math.isnan(v := row.get(k, float("nan"))) else f"{v:.10g}" for k in keys]
         )
     return buf.getvalue()
 
@@ -384,6 +397,7 @@ def comparison_figures(results: dict[str, SimResult]) -> dict[str, Figure]:
             q = _first(res.q, res)
             ax.plot(q[:, 0], q[:, 1], color=c, label=name)
         ax.plot(*_first(any_res.q, any_res)[0, :2], "o", color="k", ms=4, label="start")
+        draw_obstacles(ax, any_res.obstacles)
         ax.set_aspect("equal", adjustable="datalim")
         ax.set(xlabel="x (m)", ylabel="y (m)", title="Paths")
         ax.legend(loc="best")

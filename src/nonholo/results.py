@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from nonholo.analysis.metrics import tracking_metrics
+from nonholo.analysis.metrics import min_clearance, tracking_metrics
 from nonholo.controllers.base import KinematicController
 from nonholo.models.platform import Platform
 from nonholo.references.base import RefSample, sample_for
@@ -48,6 +48,8 @@ NPZ_FIELDS = (
     "com_offset",
     "half_track",
     "wheel_radius",
+    # the scenario's circular obstacles (x, y, radius), when it has any
+    "obstacles",
 )
 
 
@@ -153,6 +155,12 @@ class SimResult:
     def batched(self) -> bool:
         """True if the result holds a batch of robots (leading axis N)."""
         return self.q.ndim == 3
+
+    @property
+    def obstacles(self) -> np.ndarray | None:
+        """Circular obstacles ``(x, y, radius)`` of the run, (n, 3); None without any."""
+        obs = self.info.get("obstacles")
+        return np.asarray(obs, dtype=float).reshape(-1, 3) if obs is not None and len(obs) else None
 
     @property
     def com_offset(self) -> float | np.ndarray:
@@ -317,8 +325,12 @@ class SimResult:
 
         For a path reference (:class:`~nonholo.references.PathReference`) also the lateral and
         heading errors to the path (:func:`nonholo.analysis.path_metrics`), prefixed ``path_``.
+        With obstacles (``info["obstacles"]``, set by a scenario's ``[[obstacle]]`` tables),
+        ``min_clearance`` (:func:`nonholo.analysis.metrics.min_clearance`).
         """
         out = tracking_metrics(self.t, self.e, self.tau_motor)  # what the motors delivered
+        if self.obstacles is not None:  # a scenario with [[obstacle]] tables
+            out["min_clearance"] = min_clearance(self.q, self.obstacles)
         path = getattr(self.reference, "path", None)
         if path is not None:
             # A path follower is judged by its distance to the path, not by the nominal

@@ -20,7 +20,9 @@ Tables and keys (every key optional unless marked; defaults in brackets)::
                                          waypoints: points (required)
     [controller]         kinematic ["velocity_gain"], k1 [2.0], k2 [2.0], ky [1.0],
                          error_point ["axle"] | "tracked"; or "io_linearisation" (b [0.5],
-                         k [1.0]) or "pure_pursuit" (lookahead [0.5] s, k_along [1.0]), ...;
+                         k [1.0]) or "pure_pursuit" (lookahead [0.5] s, k_along [1.0]), or
+                         "mppi" (samples [1000], horizon [56], model_dt [0.05], temperature
+                         [0.3], ...: MPPI's fields; it needs control_period, see docs/mppi.md);
                          torque ["backstepping"] | "none" | a TORQUE_LAWS entry, with its keys:
                            backstepping: k4 [10.0];
                            robust_damping: k4 [10.0], kappa [1.0], mass_uncertainty [0.3],
@@ -50,6 +52,9 @@ Tables and keys (every key optional unless marked; defaults in brackets)::
     [sensor]             optional measurement noise the controller sees: q_std [[0, 0, 0]]
                          (m, m, rad), V_std [[0, 0]] (m/s, rad/s; torque loop only),
                          seed [0] (an int, or a list of ints: one per robot)
+    [[obstacle]]         optional circular obstacles, one table each: center (required, [x, y]
+                         m), radius (required, m, > 0); every result then has the metric
+                         min_clearance, and the "mppi" law avoids them
     [compare.NAME]       settings of controller NAME when ``nonholo compare`` builds it
                          (NAME is not the scenario's own law): that law's keys
     [uncertainty], [montecarlo]   a Monte Carlo study (docs/montecarlo.md)
@@ -82,6 +87,7 @@ from nonholo.controllers.backstepping import Backstepping
 from nonholo.controllers.base import KinematicController, TorqueController
 from nonholo.controllers.io_linearisation import IOLinearisation
 from nonholo.controllers.linear import LQRTracking
+from nonholo.controllers.mppi import MPPI, check_obstacles
 from nonholo.controllers.neural import NeuralCompensator
 from nonholo.controllers.path_following import PathFollowing
 from nonholo.controllers.polar import PolarPosture
@@ -148,6 +154,7 @@ _TABLES = (
     "sensor",
     "arm",
     "end_effector",
+    "obstacle",
 )
 #: Tables read by other commands (:mod:`nonholo.montecarlo`, :mod:`nonholo.compare`); a single run ignores them.
 _RUN_TABLES = ("uncertainty", "montecarlo", "compare")
@@ -181,6 +188,9 @@ class Entry:
     #: For velocity laws that need the reference itself (e.g. a path follower needs the path):
     #: the factory is then called with ``reference=`` too.
     needs_reference: bool = False
+    #: For velocity laws that plan around the scenario's obstacles over the run (MPPI): the
+    #: factory is then called with ``obstacles=`` ((n, 3) array) and ``span=`` (t_final) too.
+    needs_obstacles: bool = False
 
 
 _DISTURBANCE_KEYS = {
@@ -297,6 +307,34 @@ KINEMATIC_LAWS: dict[str, Entry] = {
         {"lookahead": Key("number", 0.5), "k_along": Key("number", 1.0)},
         needs_reference=True,
     ),
+    # model predictive path integral control (nav2's defaults; controllers/mppi.py)
+    "mppi": Entry(
+        MPPI,
+        {
+            "samples": Key("integer", 1000),
+            "horizon": Key("integer", 56),
+            "model_dt": Key("number", 0.05),
+            "temperature": Key("number", 0.3),
+            "gamma": Key("number", 0.015),
+            "noise_std": Key("vector", (0.2, 0.4), 2),
+            "v_min": Key("number", -0.35),
+            "v_max": Key("number", 0.5),
+            "w_max": Key("number", 1.9),
+            "a_max": Key("number", 3.0),
+            "alpha_max": Key("number", 3.5),
+            "track_weight": Key("number", 5.0),
+            "heading_weight": Key("number", 0.0),
+            "twirl_weight": Key("number", 0.1),
+            "smooth_weight": Key("number", 0.0),
+            "obstacle_margin": Key("number", 0.15),
+            "obstacle_influence": Key("number", 0.3),
+            "obstacle_weight": Key("number", 2.0),
+            "collision_cost": Key("number", 1000.0),
+            "seed": Key("integer", 0),
+        },
+        needs_reference=True,
+        needs_obstacles=True,
+    ),
 }
 
 
@@ -386,13 +424,18 @@ class Scenario:
     sim: dict[str, Any]
     source: str = "<scenario>"
     raw: dict[str, Any] = field(default_factory=dict)
+    #: ``[[obstacle]]`` tables as an (n, 3) array of (x, y, radius); n = 0 for none.
+    obstacles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     def run(self, **overrides: Any) -> Any:
         """Simulate the scenario; keyword arguments override ``sim`` entries."""
         from nonholo.simulate import simulate
 
         kwargs = {**self.sim, **overrides}
-        return simulate(self.plant, self.controller, self.reference, self.q0, self.V0, **kwargs)
+        res = simulate(self.plant, self.controller, self.reference, self.q0, self.V0, **kwargs)
+        if len(self.obstacles):  # the result's min_clearance metric reads them
+            res.info["obstacles"] = self.obstacles.tolist()
+        return res
 
 
 class _Reader:
@@ -441,7 +484,7 @@ class _Reader:
             )
         return v if ok_int else np.array(v, dtype=np.int64)
 
-    def integer(self, key: str, default: int) -> int:
+    def integer(self, key: str, default: int | None) -> int:
         v = self.data.get(key, default)
         if isinstance(v, bool) or not isinstance(v, int):
             self.fail(f"[{self.table}] {key} = {show(v)}: must be a whole number")
@@ -512,6 +555,10 @@ class _Reader:
             return self.points(key)
         if spec.kind == "choice":
             return self.string(key, default, spec.choices)
+        if spec.kind == "integer":
+            if default is None and key not in self.data:
+                self.fail(f"[{self.table}] {key} is required")
+            return self.integer(key, default)
         raise AssertionError(f"unknown key kind {show(spec.kind)}")  # a registry mistake, not input
 
     def build_entry(self, entry: Entry, **extra: Any) -> Any:
@@ -614,9 +661,12 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
                 f"[controller] {key} does not apply to torque = {show(torque)}"
                 + (f" (its keys: {', '.join(torque_keys)})" if torque_keys else "")
             )
-    law = cr.build_entry(
-        law_entry, **({"reference": reference} if law_entry.needs_reference else {})
-    )
+    obstacles = _obstacles(source, data.get("obstacle", []))
+    law_extra: dict[str, Any] = {"reference": reference} if law_entry.needs_reference else {}
+    if law_entry.needs_obstacles:
+        t_final = _Reader(source, "simulation", data.get("simulation", {}), _SIMULATION_KEYS)
+        law_extra |= {"obstacles": obstacles, "span": t_final.number("t_final", 20.0)}
+    law = cr.build_entry(law_entry, **law_extra)
 
     ir = _Reader(source, "initial", data.get("initial", {}), _INITIAL_KEYS)
     q0 = ir.starts("q", (-1.0, -1.0, 0.0))
@@ -718,7 +768,26 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
         check_timing(reference, sim["t_final"], sim["dt"], sim.get("control_period"))
     except ValueError as exc:
         sr.fail(f"[simulation] {exc}")
-    return Scenario(plant, controller, reference, q0, V0, sim, source, data)
+    return Scenario(plant, controller, reference, q0, V0, sim, source, data, obstacles)
+
+
+def _obstacles(source: str, tables: Any) -> np.ndarray:
+    """The ``[[obstacle]]`` tables: an (n, 3) array of (x, y, radius)."""
+    if not isinstance(tables, list):
+        raise ScenarioError(
+            f"{source}: obstacle must be an array of tables ([[obstacle]] with center and radius)"
+        )
+    rows = []
+    for i, table in enumerate(tables):
+        r = _Reader(source, f"obstacle {i + 1}", table, ("center", "radius"))
+        if not r.has("center"):
+            r.fail(f"[obstacle {i + 1}] center is required ([x, y], m)")
+        x, y = r.vector("center", (), 2)
+        radius = r.number("radius")
+        if radius <= 0:
+            r.fail(f"[obstacle {i + 1}] radius = {show(radius)}: must be > 0 (m)")
+        rows.append((x, y, radius))
+    return check_obstacles("obstacle", rows)
 
 
 def _disturbance(source: str, table: Any) -> TorqueDisturbance | RandomDisturbance:

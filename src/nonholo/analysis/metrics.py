@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["settling_time", "tracking_metrics"]
+__all__ = ["min_clearance", "settling_time", "tracking_metrics"]
 
 
 def _trapezoid(y: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -88,3 +88,25 @@ def tracking_metrics(
         out["peak_torque"] = np.max(np.abs(tau), axis=(-2, -1))
         out["rms_torque"] = np.sqrt(np.mean(tau**2, axis=(-2, -1)))
     return {k: (float(v) if np.ndim(v) == 0 else v) for k, v in out.items()}
+
+
+def min_clearance(q: np.ndarray, obstacles: np.ndarray) -> np.ndarray | float:
+    """Smallest distance (m) of the tracked point to any circular obstacle's edge over a run.
+
+    Parameters
+    ----------
+    q : ndarray, shape ([N,] T, 3)
+        Poses (only the positions are read).
+    obstacles : ndarray, shape (n, 3)
+        ``(x, y, radius)`` of each obstacle, n >= 1.
+
+    Returns
+    -------
+    float or ndarray, shape (N,)
+        ``min_t min_o (|p(t) - c_o| - r_o)``: negative when the point was inside an obstacle.
+    """
+    obs = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+    p = np.asarray(q, dtype=float)[..., None, :2]
+    gap = np.hypot(p[..., 0] - obs[:, 0], p[..., 1] - obs[:, 1]) - obs[:, 2]
+    out = np.min(gap, axis=(-2, -1))
+    return float(out) if np.ndim(out) == 0 else out

@@ -49,6 +49,7 @@ from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.figure import Figure
 
 from nonholo._validation import show
+from nonholo.viz.plots import draw_obstacles
 from nonholo.viz.style import COLORS, RC
 
 __all__ = [
@@ -69,7 +70,9 @@ SUFFIXES = (".gif", ".mp4")
 GIF_MAX_FRAMES = 6000
 
 _REQUIRED = ("t", "q", "q_r", "e")
-_OPTIONAL = ("com_offset", "half_track", "wheel_radius", "arm_points", "ee", "ee_ref")
+_OPTIONAL = (
+    "com_offset", "half_track", "wheel_radius", "arm_points", "ee", "ee_ref", "obstacles",
+)  # fmt: skip
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,6 +90,8 @@ class AnimationData:
     ee, ee_ref : ndarray or None, shape (N, T, >=2)
     nominal_size : bool
         True when the wheels and half track are not the plant's (kinematic run).
+    obstacles : ndarray or None, shape (n, 3)
+        Circular obstacles ``(x, y, radius)`` of the scenario, drawn as discs.
     """
 
     t: np.ndarray
@@ -100,6 +105,7 @@ class AnimationData:
     ee: np.ndarray | None = None
     ee_ref: np.ndarray | None = None
     nominal_size: bool = False
+    obstacles: np.ndarray | None = None
 
 
 def _per_robot(name: str, a: Any, T: int, tail: tuple[int | None, ...], n: int) -> np.ndarray:
@@ -200,6 +206,18 @@ def _build(arrays: dict[str, Any]) -> AnimationData:
             if a.shape[0] != n or (name == "arm_points" and a.shape[2] < 2) or a.shape[-1] < 2:
                 raise ValueError(f"{name} has shape {a.shape}: does not match q {q.shape}")
             optional[name] = a
+    if arrays.get("obstacles") is not None:
+        obs = np.asarray(arrays["obstacles"], dtype=float)
+        if (
+            obs.ndim != 2
+            or obs.shape[1] != 3
+            or not np.all(np.isfinite(obs))
+            or np.any(obs[:, 2] <= 0)
+        ):
+            raise ValueError(
+                f"obstacles has shape {obs.shape}: must be (n, 3) rows (x, y, radius > 0), finite"
+            )
+        optional["obstacles"] = obs
     nominal = half_track is None or rho is None
     if nominal:
         pts = [q[..., :2].reshape(-1, 2), q_r[..., :2].reshape(-1, 2)]
@@ -548,6 +566,9 @@ def _limits(data: AnimationData, reach: float) -> tuple[float, float, float, flo
     for a in (data.arm_points, data.ee, data.ee_ref):
         if a is not None:
             pts.append(a[..., :2].reshape(-1, 2))
+    if data.obstacles is not None:  # each disc's bounding box
+        o = data.obstacles
+        pts += [o[:, :2] - o[:, 2:], o[:, :2] + o[:, 2:]]
     allp = np.concatenate(pts)
     lo, hi = allp.min(axis=0) - 1.1 * reach, allp.max(axis=0) + 1.1 * reach
     centre, half = (lo + hi) / 2, float(np.max(hi - lo)) / 2  # square: equal aspect fills it
@@ -590,6 +611,7 @@ def _render(
         ax.plot(q_r[0, :, 0], q_r[0, :, 1], "--", color=COLORS["reference"], lw=0.9, alpha=0.7)
         if data.ee_ref is not None:
             ax.plot(data.ee_ref[0, :, 0], data.ee_ref[0, :, 1], ":", color="#2ca02c", lw=0.9)
+        draw_obstacles(ax, data.obstacles)
         robot_c = COLORS["robot"]
         lw = 0.6 if n > 1 else 1.2
         moving: list[Any] = [

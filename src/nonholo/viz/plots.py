@@ -7,15 +7,18 @@ batch result draws every robot (up to ``max_robots``) in thin lines.
 from __future__ import annotations
 
 import io
+from typing import Any
 
 import matplotlib as mpl
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.patches import Circle
 
 from nonholo.results import SimResult
 from nonholo.viz.style import COLORS, RC, new_figure
 
 __all__ = [
+    "draw_obstacles",
     "figure_png",
     "plot_errors",
     "plot_lyapunov",
@@ -32,6 +35,17 @@ def _robots(res: SimResult, arr: np.ndarray, max_robots: int) -> list[np.ndarray
 
 def _lw(res: SimResult) -> float:
     return 0.6 if res.batched else 1.4
+
+
+def draw_obstacles(ax: Any, obstacles: np.ndarray | None) -> None:
+    """Circular obstacles ``(x, y, radius)`` as grey discs on ``ax`` (nothing for None)."""
+    if obstacles is None:
+        return
+    for i, (x, y, r) in enumerate(np.asarray(obstacles, dtype=float).reshape(-1, 3)):
+        ax.add_patch(
+            Circle((x, y), r, facecolor="0.6", edgecolor="0.25", alpha=0.6, zorder=2,
+                   label="obstacle" if i == 0 else None)
+        )  # fmt: skip
 
 
 def plot_path(res: SimResult, max_robots: int = 50) -> Figure:
@@ -66,6 +80,7 @@ def plot_path(res: SimResult, max_robots: int = 50) -> Figure:
                 label="robot start" if i == 0 else None,
             )
         ax.plot(q_r[0, 0], q_r[0, 1], "s", color=COLORS["reference"], ms=4, label="reference start")
+        draw_obstacles(ax, getattr(res, "obstacles", None))
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
