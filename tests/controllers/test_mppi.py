@@ -24,7 +24,7 @@ def _law(**kw: object) -> MPPI:
 def test_compiled_cycle_equals_numpy_cycle(d: float) -> None:
     jit.ensure_compiled()
     law = _law()
-    prm = law.parameters(3, d)[2]  # robot 2: its own stream
+    prm = law.parameters(1, d)[0]
     q = np.array([0.1, -0.3, 0.4])
     u = np.column_stack([np.full(24, 0.3), np.linspace(-0.2, 0.2, 24)])
     cmd = np.array([0.2, 0.1])
@@ -39,7 +39,7 @@ def test_compiled_cycle_equals_numpy_cycle(d: float) -> None:
 
 def test_compiled_noise_and_log_equal_numpy() -> None:
     jit.ensure_compiled()
-    key = M.stream_key(3, 4, 5)
+    key = M.stream_key(3, 5)
     a = M.normals_numpy(key, 20001)
     b = np.empty(20001)
     M.fill_normals(b, np.uint64(key))
@@ -82,8 +82,10 @@ def test_a_seed_replays_bit_for_bit_on_any_thread_count(monkeypatch: pytest.Monk
     assert runs[0].info["threads"] == 1 and runs[1].info["threads"] == 2
     np.testing.assert_array_equal(runs[0].q, runs[1].q)
     np.testing.assert_array_equal(runs[1].V_c, runs[2].V_c)
-    other = _run(_law(samples=64, horizon=12, seed=8), q0)
-    assert not np.array_equal(other.V_c, runs[0].V_c)  # the seed matters
+    alone = _run(law, q0[3])  # a robot's run does not depend on its place in a batch
+    np.testing.assert_array_equal(alone.q, runs[0].q[3])
+    other = _run(_law(samples=64, horizon=12, seed=np.arange(10) + 8), q0)
+    assert not np.array_equal(other.V_c[0], runs[0].V_c[0])  # the seed matters
     slow = _run(law, q0, fast=False)  # and the numpy form is the same law
     np.testing.assert_allclose(slow.q, runs[0].q, rtol=0, atol=1e-9)
 
@@ -142,3 +144,7 @@ def test_bad_parameters_are_refused() -> None:
         MPPI(Line(), v_min=1.0)
     with pytest.raises(ValueError, match=r"noise_std = \[0.2\]: must be two numbers > 0"):
         MPPI(Line(), noise_std=[0.2])
+    with pytest.raises(ValueError, match=r"seed = -1: must be a whole number >= 0"):
+        MPPI(Line(), seed=-1)
+    with pytest.raises(ValueError, match=r"seed = 1.5: must be a whole number >= 0"):
+        MPPI(Line(), seed=1.5)

@@ -19,9 +19,11 @@ a whole divisor of ``model_dt``, or its commands are stale by up to a period):
 1. shift the previous optimal sequence by the cycles elapsed (warm start; the last entry is
    repeated);
 2. draw ``K x H`` Gaussian perturbations :math:`\varepsilon` of ``(v, w)`` with standard
-   deviations ``noise_std`` from a counter-based stream (splitmix64 of the seed, the robot's
-   index, the cycle index and the element's index; Box-Muller), so a run replays bit for bit
-   whatever the thread count or the batch;
+   deviations ``noise_std`` from a counter-based stream (splitmix64 of the seed, the cycle
+   index and the element's index; Box-Muller), so a run replays bit for bit whatever the
+   thread count, and a robot's run does not depend on its place in a batch (robots that share
+   a seed share their noise: common random numbers; give per-robot seeds for independent
+   streams);
 3. roll every sample out on the unicycle of the tracked point (Euler at ``model_dt``,
    :math:`\dot x = v\cos\theta - d w\sin\theta`, :math:`\dot y = v\sin\theta + d w\cos\theta`,
    :math:`\dot\theta = w`, Eq. (6)), its controls clamped to the speed box
@@ -87,7 +89,7 @@ PARAMS = (
     "samples", "horizon", "model_dt", "temperature", "sv", "sw", "v_min", "v_max", "w_max",
     "a_max", "alpha_max", "track_weight", "heading_weight", "twirl_weight", "smooth_weight",
     "gamma", "obstacle_margin", "obstacle_influence", "obstacle_weight", "collision_cost",
-    "seed", "robot", "com_offset",
+    "seed", "com_offset",
 )  # fmt: skip
 NP = len(PARAMS)
 _IDX = {name: i for i, name in enumerate(PARAMS)}
@@ -126,8 +128,8 @@ class MPPI(KinematicController):
         Growth of each circle (the robot's radius) and the width of the repulsive band (m).
     obstacle_weight, collision_cost : float
         Repulsion per metre of depth in the band, and the cost of a step inside a circle.
-    seed : int
-        Seed of the noise stream (with the robot's index and the cycle index).
+    seed : int or ndarray
+        Seed of the noise stream (with the cycle index), >= 0; an array gives one per robot.
     span : float, optional
         Time (s) the reference table covers (plus the horizon); default the reference's
         duration, or 120 s for an endless reference.
@@ -162,7 +164,7 @@ class MPPI(KinematicController):
     obstacle_influence: float = 0.3
     obstacle_weight: float = 2.0
     collision_cost: float = 1000.0
-    seed: int = 0
+    seed: float | np.ndarray = 0  # whole numbers; per robot like the gains (simulate's batch)
     span: float | None = None
 
     def __post_init__(self) -> None:
@@ -188,9 +190,19 @@ class MPPI(KinematicController):
         _check("v_min", self.v_min, lambda x: math.isfinite(x) and x < self.v_max,
                f"must be < v_max = {self.v_max!r}")  # fmt: skip
         object.__setattr__(self, "obstacles", check_obstacles("obstacles", self.obstacles))
-        seed = self.seed
-        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-            raise ValueError(f"seed = {show(seed)}: must be a whole number >= 0")
+        seed = np.asarray(self.seed)
+        if (
+            isinstance(self.seed, bool)
+            or seed.ndim > 1
+            or seed.size == 0
+            or not np.issubdtype(seed.dtype, np.integer)
+            or np.any(seed < 0)
+            or np.any(seed >= 2**53)  # packed as a float row
+        ):
+            raise ValueError(
+                f"seed = {show(self.seed)}: must be a whole number >= 0 (< 2**53), or a 1-D array "
+                "of them (one per robot)"
+            )
         if self.span is not None:
             _check("span", self.span, lambda x: math.isfinite(x) and x > 0, "must be > 0 (s)")
         object.__setattr__(self, "_memory", {})
@@ -212,7 +224,7 @@ class MPPI(KinematicController):
 
     # ------------------------------------------------------------------ numpy form
     def parameters(self, n: int, com_offset: float | np.ndarray) -> np.ndarray:
-        """The packed parameters of n robots, (n, len(PARAMS)); robot i's index is i."""
+        """The packed parameters of n robots, (n, len(PARAMS))."""
         values = {
             "samples": self.samples, "horizon": self.horizon, "model_dt": self.model_dt,
             "temperature": self.temperature, "sv": self.noise_std[0], "sw": self.noise_std[1],
@@ -223,7 +235,7 @@ class MPPI(KinematicController):
             "obstacle_margin": self.obstacle_margin,
             "obstacle_influence": self.obstacle_influence,
             "obstacle_weight": self.obstacle_weight, "collision_cost": self.collision_cost,
-            "seed": self.seed, "robot": np.arange(n), "com_offset": com_offset,
+            "seed": self.seed, "com_offset": com_offset,
         }  # fmt: skip
         return np.column_stack(
             [np.broadcast_to(np.asarray(values[k], float), (n,)) for k in PARAMS]
@@ -384,11 +396,10 @@ def _mix_numpy(z: np.ndarray) -> np.ndarray:
     return z ^ (z >> _S31)
 
 
-def stream_key(seed: int, robot: int, cycle: int) -> int:
-    """The stream's key of one robot's cycle: splitmix64 of seed, robot and cycle in turn."""
+def stream_key(seed: int, cycle: int) -> int:
+    """The stream's key of one cycle: splitmix64 of the seed, then of it plus the cycle."""
     with np.errstate(over="ignore"):
         z = _mix_numpy(np.array([seed], dtype=np.uint64))
-        z = _mix_numpy(z + np.uint64(robot))
         z = _mix_numpy(z + np.uint64(cycle))
     return int(z[0])
 
@@ -438,7 +449,7 @@ def mppi_cycle_numpy(
     g = {k: prm[i] for k, i in _IDX.items()}
     K, H, dt = int(g["samples"]), int(g["horizon"]), g["model_dt"]
     sv, sw, d = g["sv"], g["sw"], g["com_offset"]
-    key = stream_key(int(g["seed"]), int(g["robot"]), cycle)
+    key = stream_key(int(g["seed"]), cycle)
     with np.errstate(over="ignore"):
         key_w = int(np.uint64(key) ^ _W_KEY)
     ev = normals_numpy(key, K * H).reshape(H, K)
@@ -579,9 +590,8 @@ def mppi_cycle(q, t, cycle, u, cmd, ref_tab, obs, prm):
     v_min, v_max, w_max, a_lim, al_lim = prm[6], prm[7], prm[8], prm[9] * dt, prm[10] * dt
     wp, wth, ww, wsm, gam = prm[11], prm[12], prm[13], prm[14], prm[15]
     margin, influence, ow, coll = prm[16], prm[17], prm[18], prm[19]
-    d = prm[22]
+    d = prm[21]
     key = mix(np.uint64(int(prm[20])))
-    key = mix(key + np.uint64(int(prm[21])))
     key = mix(key + np.uint64(cycle))
     ev = np.empty(K * H)
     ew = np.empty(K * H)
