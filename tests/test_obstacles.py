@@ -16,7 +16,7 @@ BASE = {
     "reference": {"type": "line", "speed": 0.5},
     "controller": {"torque": "none"},
     "initial": {"q": [0.0, 0.0, 0.0]},
-    "simulation": {"t_final": 2.0, "dt": 0.01},
+    "simulation": {"t_final": 2.0, "dt": 0.01, "control_period": 0.01},
 }
 
 
@@ -86,3 +86,22 @@ def test_the_mppi_law_gets_the_scenario_obstacles_and_its_span() -> None:
         ScenarioError, match=r"\[controller\] samples = 6.5: must be a whole number"
     ):
         _scenario([], controller={"torque": "none", "kinematic": "mppi", "samples": 6.5})
+
+
+def test_an_mppi_scenario_needs_a_control_period() -> None:
+    data = {**BASE, "controller": {"torque": "none", "kinematic": "mppi"}}
+    data["simulation"] = {"t_final": 2.0, "dt": 0.01}
+    with pytest.raises(ScenarioError, match=r"\[simulation\] control_period is required with"):
+        parse_scenario(data, "s.toml")
+
+
+def test_compare_builds_mppi_with_the_scenario_obstacles() -> None:
+    from nonholo.compare import CONTROLLERS
+
+    sc = _scenario(
+        [{"center": [0.6, 0.3], "radius": 0.1}], compare={"mppi": {"samples": 32, "horizon": 8}}
+    )
+    _, law = CONTROLLERS["mppi"](sc)
+    np.testing.assert_array_equal(law.obstacles, [[0.6, 0.3, 0.1]])
+    assert (law.samples, law.horizon, law.span) == (32, 8, 2.0)
+    assert law.reference is sc.reference

@@ -738,6 +738,11 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
     }
     if sr.has("control_period"):
         sim["control_period"] = sr.number("control_period")
+    elif law_entry.needs_obstacles:  # a law with memory between cycles must be held
+        sr.fail(
+            f"[simulation] control_period is required with kinematic = {show(law_name)} (the "
+            "law is sampled: e.g. control_period = dt, or its model_dt)"
+        )
     if sr.has("delay"):
         sim["delay"] = sr.number("delay")
         try:
