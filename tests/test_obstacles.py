@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -35,7 +37,7 @@ def test_min_clearance_is_the_distance_to_the_nearest_edge() -> None:
     np.testing.assert_allclose(batch, [0.3, 0.3], atol=1e-15)  # (1, 1) is 0.5 above the centre
 
 
-def test_a_run_with_obstacles_reports_min_clearance_and_draws_them() -> None:
+def test_a_run_with_obstacles_reports_min_clearance_and_draws_them(tmp_path: Path) -> None:
     sc = _scenario([{"center": [0.6, 0.3], "radius": 0.1}])
     np.testing.assert_array_equal(sc.obstacles, [[0.6, 0.3, 0.1]])
     res = sc.run(fast=False)
@@ -45,6 +47,8 @@ def test_a_run_with_obstacles_reports_min_clearance_and_draws_them() -> None:
     fig = plot_path(res)
     assert any(p.get_label() == "obstacle" for p in fig.axes[0].patches)
     np.testing.assert_array_equal(load_animation_data(res).obstacles, [[0.6, 0.3, 0.1]])
+    saved = res.save(tmp_path)  # and a saved run keeps them for `nonholo animate`
+    np.testing.assert_array_equal(load_animation_data(saved["npz"]).obstacles, [[0.6, 0.3, 0.1]])
     table = comparison_markdown({"a": {"rms_position_error": 0.0, "min_clearance": 0.2}})
     assert "min obstacle clearance (m)" in table.splitlines()[0]
 
