@@ -11,6 +11,9 @@
     Print the symbolically derived platform equations in LaTeX (needs sympy).
 ``nonholo montecarlo SCENARIO.toml --n N --seed S --out DIR [--resume] [--dask ADDRESS] [--controller NAME]``
     Run N samples of a scenario's [uncertainty] table; stream DIR/samples.jsonl, then a summary.
+``nonholo tune SCENARIO.toml --controller NAME --params k1,k4,... --out DIR [--resume]``
+    Tune a law's gains against a Monte Carlo objective over the scenario's [uncertainty];
+    stream DIR/generations.jsonl, then REPORT.md, convergence.png and tuned.toml.
 ``nonholo replay DIR --sample K [--out SUBDIR]``
     Re-run sample K of a Monte Carlo run alone and say whether it matches the stored one.
 
@@ -18,7 +21,7 @@ Run directories (``--out DIR``): a command writes its whole run into a temporary
 ``.DIR.partial-<pid>`` and renames it into place with a ``manifest.json`` naming its files, so
 DIR holds one complete run or none (:mod:`nonholo.rundir`). A DIR holding another nonholo run
 is refused unless ``--overwrite`` is given; one holding other files is refused even then.
-``montecarlo`` streams into DIR under an exclusive lock instead (a second run on DIR is
+``montecarlo`` and ``tune`` stream into DIR under an exclusive lock instead (a second run on DIR is
 refused, naming the holder).
 
 Exit status: 0 on success, 2 for bad input (one line on stderr naming the file or option, the
@@ -442,6 +445,50 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from nonholo.exceptions import ScenarioError
+    from nonholo.tune import TuneError, load_tune, run_tune
+
+    out = Path(args.out)
+    rundir.check_path(out)
+    try:
+        plan = load_tune(
+            args.scenario,
+            args.controller,
+            [p for p in args.params.split(",") if p.strip()],
+            bounds=args.bounds,
+            metric=args.metric,
+            statistic=args.statistic,
+            alpha=args.alpha,
+            failure_penalty=args.failure_penalty,
+            draws=args.draws,
+            held_out=args.held_out,
+            generations=args.generations,
+            population=args.population,
+            seed=args.seed,
+            output_every=args.output_every,
+        )
+        summary = run_tune(
+            plan,
+            out,
+            resume=args.resume,
+            overwrite=args.overwrite,
+            command=args.command_line,
+            make_progress=lambda total: Progress(total, "nonholo tune", unit="generations"),
+        )
+    except (ScenarioError, TuneError) as exc:
+        raise InputError(str(exc)) from None
+    b, a = summary["held_out"]["shipped"], summary["held_out"]["tuned"]
+    gains = ", ".join(f"{g['name']} = {g['tuned']:.4g}" for g in summary["gains"])
+    print(f"{plan.controller}: {gains}")
+    print(
+        f"held-out CVaR90 of the RMS position error: {b['rms_position_error_cvar90']:.4g} -> "
+        f"{a['rms_position_error_cvar90']:.4g} m ({summary['cvar90_change_percent']:+.1f} %)"
+    )
+    print(f"wrote {out}/ (REPORT.md, tuned.toml, convergence.png, generations.jsonl, summary.json)")
+    return 0
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
     from nonholo.montecarlo import MonteCarloError, replay
 
@@ -640,6 +687,29 @@ def build_parser() -> argparse.ArgumentParser:
         help="run every sample under this nonholo compare controller ([compare.NAME] settings)",
     )
     p.set_defaults(func=_cmd_montecarlo)
+
+    p = sub.add_parser("tune", help="tune a law's gains against the scenario's [uncertainty]")
+    p.add_argument("scenario", help="scenario TOML file with an [uncertainty] table")
+    p.add_argument("--controller", required=True, metavar="NAME", help="the law to tune")
+    p.add_argument("--params", required=True, help="gains to tune, comma-separated (k1,k4)")
+    p.add_argument("--bounds", help="NAME=LOW:HIGH,... [shipped / 10 : shipped x 10]")
+    p.add_argument("--out", required=True, help="run directory (new or empty; or --resume)")
+    p.add_argument("--metric", default="rms_position_error", help="[rms_position_error]")
+    p.add_argument("--statistic", default="cvar", help="mean | quantile | cvar [cvar]")
+    p.add_argument("--alpha", type=float, default=0.9, help="quantile / CVaR level [0.9]")
+    p.add_argument(
+        "--failure-penalty", type=float, default=0.0, help="weight of the failure rate [0]"
+    )
+    p.add_argument("--draws", type=int, default=200, help="search draws [200]")
+    p.add_argument("--held-out", type=int, default=200, help="held-out draws [200]")
+    p.add_argument("--generations", type=int, default=50, help="optimiser generations [50]")
+    p.add_argument("--population", type=int, default=16, help="candidates per generation [16]")
+    p.add_argument("--seed", type=int, default=0, help="seed of the draws and the search [0]")
+    p.add_argument("--output-every", type=int, default=10, help="recorded steps in the search [10]")
+    again = p.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true", help="complete the run in --out")
+    again.add_argument("--overwrite", action="store_true", help="replace the nonholo run in --out")
+    p.set_defaults(func=_cmd_tune)
 
     p = sub.add_parser("replay", help="re-run one sample of a Monte Carlo run")
     p.add_argument("directory", help="the run directory of nonholo montecarlo")

@@ -85,6 +85,7 @@ __all__ = [
     "read_samples",
     "replay",
     "run_montecarlo",
+    "sample_record",
     "stack_scenarios",
     "summarize",
     "summary_markdown",
@@ -483,6 +484,17 @@ def _record(
     else:
         status = "ok"
     return status, {k: float(v) for k, v in metrics.items()}
+
+
+def sample_record(
+    res: SimResult, i: int | None, settings: MonteCarloSettings
+) -> tuple[str, dict[str, float]]:
+    """Status (``ok``, ``not_settled``, ``diverged``) and metrics of robot ``i`` of a run.
+
+    What a Monte Carlo sample's record holds (``i = None``: a single run); for other batch
+    runs over the same draws (:mod:`nonholo.tune`).
+    """
+    return _record(res, i, settings)
 
 
 def _run_single(
