@@ -907,12 +907,11 @@ def _convergence_png(records: list[dict[str, Any]]) -> bytes:
     ax.plot(g, best, color="#1f77b4", label="best so far")
     ax.set_xlabel("generation")
     ax.set_ylabel("objective J (search draws)")
-    ax.set_yscale("log")
     ax.legend()
     return figure_png(fig)
 
 
-def _report(plan: TunePlan, summary: dict[str, Any]) -> str:
+def _report(plan: TunePlan, summary: dict[str, Any], figures: bool = True) -> str:
     b, a = summary["held_out"]["shipped"], summary["held_out"]["tuned"]
     limit = summary["torque_limit"]
     gains = "\n".join(
@@ -922,8 +921,8 @@ def _report(plan: TunePlan, summary: dict[str, Any]) -> str:
     )
 
     def row(label: str, key: str, fmt: str = ".4g") -> str:
-        change = (a[key] / b[key] - 1.0) * 100 if b[key] else math.nan
-        return f"| {label} | {b[key]:{fmt}} | {a[key]:{fmt}} | {change:+.1f} % |"
+        change = f"{(a[key] / b[key] - 1.0) * 100:+.1f} %" if b[key] else "n/a"
+        return f"| {label} | {b[key]:{fmt}} | {a[key]:{fmt}} | {change} |"
 
     sat = "no saturation in the scenario" if limit is None else f"saturation {limit:g} N m"
     return "\n".join(
@@ -971,8 +970,7 @@ def _report(plan: TunePlan, summary: dict[str, Any]) -> str:
             "",
             "The tuned scenario: `tuned.toml` (`nonholo simulate tuned.toml --out DIR`).",
             "",
-            "![Convergence](convergence.png)",
-            "",
+            *(["![Convergence](convergence.png)", ""] if figures else []),
         ]
     )
 
@@ -1107,5 +1105,5 @@ def _run(
     if figures:
         atomic_write_bytes(out / "convergence.png", _convergence_png(records))
     atomic_write_text(out / "summary.json", json.dumps(_jsonable(summary), indent=2) + "\n")
-    atomic_write_text(out / "REPORT.md", _report(plan, summary))
+    atomic_write_text(out / "REPORT.md", _report(plan, summary, figures))
     return summary
