@@ -2,7 +2,8 @@
 
 ``scenarios/robust_circle.toml`` (horizon cut to ``--t-final``), controller ``--controller``,
 gains k1, k2, ky, k4: ``--population`` candidates x ``--draws`` draws. A generation is timed
-twice in the same process, after a warm-up that compiles both batch shapes: as
+both ways in the same process, ``--repeat`` times alternately (the minimum of each is
+reported), after a warm-up that compiles both batch shapes: as
 :func:`nonholo.tune.evaluate` runs it (candidates x draws stacked into one population), and
 as one :func:`~nonholo.tune.evaluate` call per candidate (the same work in ``population``
 batches). Reported: both wall times, robot-steps per second, their ratio, and the time of the
@@ -12,6 +13,7 @@ never asserted; the metrics of both ways are checked equal bit for bit.
 Usage::
 
     python benchmarks/bench_tune.py                      # 16 x 50 draws, 20 s
+    python benchmarks/bench_tune.py --t-final 5          # 16 x 50 draws, 5 s
     python benchmarks/bench_tune.py --draws 200          # the issue's population: 16 x 200
     python benchmarks/bench_tune.py --quick              # 8 x 10 draws, 2 s
 """
@@ -36,6 +38,7 @@ def main() -> None:
     ap.add_argument("--population", type=int, default=16)
     ap.add_argument("--draws", type=int, default=50)
     ap.add_argument("--t-final", type=float, default=20.0)
+    ap.add_argument("--repeat", type=int, default=3, help="alternated timings of each way [3]")
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     if args.quick:
@@ -51,12 +54,14 @@ def main() -> None:
     values = plan.nominal * 10.0 ** rng.uniform(-0.3, 0.3, (args.population, len(plan.gains)))
     evaluate(plan, values[:2], draws)  # compile: the population's batch shape ...
     evaluate(plan, values[:1], draws)  # ... and a candidate's
-    t0 = time.perf_counter()
-    together = evaluate(plan, values, draws)
-    t_pop = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    apart = [evaluate(plan, v, draws) for v in values]
-    t_each = time.perf_counter() - t0
+    t_pop = t_each = float("inf")
+    for _ in range(args.repeat):  # alternated, the minimum of each: the load of a shared machine
+        t0 = time.perf_counter()
+        together = evaluate(plan, values, draws)
+        t_pop = min(t_pop, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        apart = [evaluate(plan, v, draws) for v in values]
+        t_each = min(t_each, time.perf_counter() - t0)
     for c, rec in enumerate(apart):
         assert np.array_equal(rec["rms_position_error"][0], together["rms_position_error"][c])
     steps = round(args.t_final / float(plan.mc.nominal.sim["dt"]))

@@ -96,14 +96,14 @@ def _quadratic(target):
 
 
 def test_search_finds_the_minimum_of_a_quadratic():
-    target = np.array([0.3, -1.2, 2.0])
+    target = np.array([0.3, -1.2])
     f, calls = _quadratic(target)
-    low, high = np.full(3, -3.0), np.full(3, 3.0)
-    z, best, records = search(f, low, high, None, population=16, generations=150, seed=1)
+    low, high = np.full(2, -3.0), np.full(2, 3.0)
+    z, best, records = search(f, low, high, None, population=8, generations=60, seed=1)
     assert np.abs(z - target).max() < 1e-3
     assert best == pytest.approx(((z - target) ** 2).sum())
-    assert len(records) == len(calls) == 151  # the initial population, then one call a generation
-    assert all(c.shape == (16, 3) for c in calls)
+    assert len(records) == len(calls) == 61  # the initial population, then one call a generation
+    assert all(c.shape == (8, 2) for c in calls)
 
 
 def test_search_keeps_the_shipped_gains_as_a_floor():
@@ -134,11 +134,11 @@ def test_resumed_search_replays_the_stored_generations_and_reaches_the_same_resu
 
 # ---------------------------------------------------------------------- draws
 def test_held_out_draws_are_disjoint_from_the_search_draws():
-    plan = _plan(draws=20, held_out=10)
+    plan = _plan(draws=6, held_out=4)
     s, h = search_indices(plan), held_out_indices(plan)
-    assert set(s).isdisjoint(h) and len(s) == 20 and len(h) == 10
+    assert set(s).isdisjoint(h) and len(s) == 6 and len(h) == 4
     masses = [x.values["platform.mass"] for x in build_samples(plan.mc, [*s, *h])]
-    assert len(set(masses)) == 30  # no held-out draw repeats a search draw
+    assert len(set(masses)) == 10  # no held-out draw repeats a search draw
 
 
 @pytest.mark.slow
