@@ -25,6 +25,7 @@ from nonholo.tune import (
     tune_from_text,
     tuned_raw,
 )
+from nonholo.uncertainty import sample_raw, sample_sequence
 
 #: A short robust-damping study: mismatch, a random disturbance, saturation, uncertain starts.
 TEXT = b"""
@@ -149,17 +150,10 @@ def test_every_candidate_sees_the_same_draws_and_a_robot_equals_its_own_run():
     rec = evaluate(plan, values, draws)
     assert np.array_equal(rec["rms_position_error"][0], rec["rms_position_error"][2])
     assert not np.array_equal(rec["rms_position_error"][0], rec["rms_position_error"][1])
-    # robot (candidate 1, draw k) of the population = draw k of the tuned scenario file, alone
+    # robot (candidate 1, draw k) of the population = sample k of the tuned scenario file, alone
     raw = tomllib.loads(dumps_toml(tuned_raw(plan, values[1])))
-    for k, sample in zip(draws.indices, build_samples(plan.mc, draws.indices), strict=True):
-        single = dict(raw)
-        for path, v in sample.values.items():
-            node = single
-            steps = path.replace("[", ".").replace("]", "").split(".")
-            for s in steps[:-1]:
-                node[s] = dict(node[s]) if isinstance(node[s], dict) else list(node[s])
-                node = node[s]
-            node[int(steps[-1]) if steps[-1].isdigit() else steps[-1]] = v
+    for k in draws.indices:
+        single, _ = sample_raw(raw, plan.mc.uncertain, sample_sequence(plan.seed, k))
         sc = parse_scenario(single, "tuned")
         assert sc.controller.k4 == 25.0 and sc.controller.kappa == 2.0
         alone = run_task(("single", [k], sc, plan.mc.settings))["records"][k]
