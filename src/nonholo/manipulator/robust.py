@@ -1,0 +1,823 @@
+r"""Robust, adaptive and neural torque loops of the whole mobile manipulator.
+
+Inputs
+    measured ``q`` (N, 3 + n), ``nu`` (N, 2 + n); a :class:`~nonholo.manipulator.references.WholeBodySample`
+    with a reference cart for the platform; the controller state ``z``.
+Outputs
+    ``tau`` (N, 2 + n): wheel torques then joint torques; ``V_c``: the whole-body command
+    :math:`\nu_c`; ``z_dot``.
+
+The kinematic command (the paper's structure, whole body)
+----------------------------------------------------------
+The platform follows its reference cart by the velocity-gain law, Eq. (14) of the paper,
+:math:`V_c = (v_c, w_c)`, and the arm's joint-rate command makes the end effector's task
+coordinates (x, y of a planar arm) track :math:`p_d` given that platform command:
+
+.. math::
+    \nu_c = \begin{bmatrix} V_c \\ J_a^{-1}(\dot p_d + \Lambda e - J_b V_c) \end{bmatrix},
+    \qquad e = p_d - p_E, \qquad J\nu_c = \dot p_d + \Lambda e,
+
+with the task Jacobian :math:`J = [J_b\ J_a]` (:meth:`MobileManipulator.task_jacobian`;
+:math:`J_a` square, ``n = task_dim``, away from the arm's singularities). Its exact rate along
+the motion is
+
+.. math::
+    \dot\nu_c = \begin{bmatrix} \dot V_c \\
+        J_a^{-1}(\ddot p_d + \Lambda\dot e - \dot J\nu_c - J_b\dot V_c) \end{bmatrix},
+
+with the velocity-gain law's exact :math:`\dot V_c`
+(:meth:`~nonholo.controllers.KinematicController.command_rate`) and
+:math:`\dot J\nu_c` from :func:`jacobian_rate_times` (no finite difference). With the
+velocity error :math:`s = \nu_c - \nu`, :math:`Js = \dot e + \Lambda e`: once :math:`s` is
+small the task error obeys a stable first-order filter, and the platform's velocity error
+:math:`s_{1:2} = V_c - V` enters the velocity-gain law's Lyapunov function (Eq. (15)-(18))
+as in the paper's backstepping loop (Fig. 2).
+
+The torque loop (Slotine and Li's passivity structure)
+------------------------------------------------------
+With :math:`u = \mathrm{blockdiag}(\bar B, I)\tau` the reduced dynamics are
+:math:`\tilde M(q)\dot\nu + \tilde C(q,\nu)\nu + \tilde g(q) + \tilde F(\nu) = u + d`
+(:mod:`nonholo.manipulator.model`, ``d`` a generalised disturbance), where
+:math:`\tilde C(q,\nu)x = \tilde S^T(M\dot{\tilde S}(\nu)x + C(\tilde S\nu)\tilde Sx)` and
+:math:`C` is the Christoffel-symbol factorisation of the full chain, so that
+:math:`\dot{\tilde M} - 2\tilde C` is skew-symmetric (:math:`\dot{\tilde M} - 2\tilde C =
+\dot{\tilde S}^TM\tilde S - \tilde S^TM\dot{\tilde S} + \tilde S^T(\dot M - 2C)\tilde S`; tested).
+Every law here applies
+
+.. math::
+    u = \hat T + K_D s + w, \qquad
+    T(q, \nu, \nu_c, \dot\nu_c) = \tilde M\dot\nu_c + \tilde C(q,\nu)\nu_c + \tilde g + \tilde F(\nu)
+      = Y(q, \nu, \nu_c, \dot\nu_c)\,\theta,
+
+:math:`\hat T` the controller's model's :math:`T` (:func:`passivity_torque`, or
+:math:`Y\hat\theta` with adapted :math:`\hat\theta`), :math:`K_D = k_v\,\mathrm{diag}(\hat{\tilde M}(0))`
+and a robust term :math:`w`. Substituting, with :math:`\Delta = T - \hat T - d`,
+
+.. math::
+    \tilde M\dot s = -\tilde C s - K_D s + \Delta - w, \qquad
+    W = \tfrac12 s^T\tilde M s, \qquad \dot W = -s^TK_Ds + s^T(\Delta - w)
+
+by the skew symmetry (Slotine and Li 1987; Fierro and Lewis 1997 for the nonholonomic
+reduction). The linear-in-parameters regressor :math:`Y` (:func:`regressor`) of a planar arm
+has the parameters :data:`parameter_names`: the platform's mass and yaw inertia, each link's
+mass, first moment :math:`m_ic_i` and inertia about its joint :math:`I_i + m_ic_i^2` (a
+payload at the tool changes the last three), and the wheels' viscous and Coulomb friction.
+The declared bound :math:`|\theta_j - \hat\theta_j| \le \delta_j`, :math:`|d| \le \bar d` gives
+:math:`|\Delta| \le \rho = \sum_j |Y_{:,j}|\,\delta_j + \bar d` (:func:`uncertainty_bound`).
+
+References
+----------
+.. [1] J.-J. E. Slotine and W. Li, "On the adaptive control of robot manipulators", Int. J.
+   Robotics Research 6(3), 1987, pp. 49-59; *Applied Nonlinear Control*, Prentice Hall 1991,
+   Sec. 7.4 (boundary layer), 9.2-9.3 (robust and adaptive trajectory control).
+.. [2] R. Fierro and F. L. Lewis, "Control of a nonholonomic mobile robot: backstepping
+   kinematics into dynamics", J. Robotic Systems 14(3), 1997 (the reduced dynamics' skew
+   symmetry); "Control of a nonholonomic mobile robot using neural networks", IEEE Trans.
+   Neural Networks 9(4), 1998.
+.. [3] M. Krstić, I. Kanellakopoulos and P. Kokotović, *Nonlinear and Adaptive Control
+   Design*, Wiley 1995, Sec. 2.5 (nonlinear damping).
+.. [4] F. L. Lewis, S. Jagannathan and A. Yeşildirek, *Neural Network Control of Robot
+   Manipulators and Nonlinear Systems*, Taylor & Francis 1999, ch. 4 (RBF tuning with
+   e-modification).
+.. [5] The Robust Control of the Mobile Manipulator Controlled by Velocity Gain Method,
+   NSC 92-2213-E-164-001, Eq. (14)-(18) and Fig. 2.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from nonholo._validation import show
+from nonholo.controllers.base import KinematicController, TorqueController, TorqueOutput
+from nonholo.manipulator.arm import PlanarArm
+from nonholo.manipulator.controllers import _gain, _mv, _nonneg
+from nonholo.manipulator.dynamics import end_effector_acceleration, inverse_dynamics
+from nonholo.manipulator.kinematics import Frames
+from nonholo.manipulator.model import MobileManipulator
+from nonholo.manipulator.references import WholeBodySample
+from nonholo.models.platform import Platform
+
+__all__ = [
+    "ROBUST_LAWS",
+    "AdaptiveWholeBody",
+    "ComputedTorque",
+    "NeuralWholeBody",
+    "RobustDampingWholeBody",
+    "SlidingModeWholeBody",
+    "declared_parameter_bound",
+    "jacobian_rate_times",
+    "parameter_names",
+    "parameters",
+    "passivity_torque",
+    "regressor",
+    "uncertainty_bound",
+    "with_parameters",
+]
+
+
+# ---------------------------------------------------------------------- kinematics and dynamics
+def _flat(model: MobileManipulator, *arrays: Any) -> tuple[tuple[int, ...], list[np.ndarray]]:
+    """Broadcast (q, nu, ...) to one leading batch axis; q first, the rest of size 2 + n."""
+    arrs = [np.asarray(a, dtype=float) for a in arrays]
+    shape = np.broadcast_shapes(*(a.shape[:-1] for a in arrs))
+    out = [
+        np.ascontiguousarray(np.broadcast_to(a, (*shape, a.shape[-1])).reshape(-1, a.shape[-1]))
+        for a in arrs
+    ]
+    return shape, out
+
+
+def jacobian_rate_times(
+    model: MobileManipulator,
+    q: np.ndarray,
+    nu: np.ndarray,
+    x: np.ndarray,
+    frames: Frames | None = None,
+) -> np.ndarray:
+    r""":math:`\dot J(q, \nu)\,x`: the whole-body Jacobian's rate along :math:`\dot q = \tilde S\nu`, times ``x``.
+
+    With :math:`J = J_q\tilde S`, :math:`\dot J x = H(\tilde S\nu, \tilde Sx) + J_q\dot{\tilde S}(\nu)x`,
+    :math:`H` the symmetric bilinear form of the chain's velocity-product acceleration
+    (:math:`\partial^2 p_E/\partial q_i\partial q_k` is symmetric), whose quadratic form is
+    :func:`~nonholo.manipulator.dynamics.end_effector_acceleration` at zero joint
+    acceleration. By polarisation, exactly,
+    :math:`\dot Jx = a_E(\tilde S(\nu + x)/2, \dot{\tilde S}(\nu)x) - a_E(\tilde S(\nu - x)/2, 0)`.
+    At ``x = nu`` it is the drift of :meth:`MobileManipulator.task_terms`.
+
+    Returns
+    -------
+    ndarray, shape (..., 3)
+    """
+    q, nu, x = (np.asarray(a, dtype=float) for a in (q, nu, x))
+    f = model.frames(q) if frames is None else frames
+    S = model.null_space(q)
+    qdd = _mv(model.null_space_rate(q, nu), x)
+    # both polarisation terms in one recursive pass, stacked on a leading axis
+    qd = np.stack(np.broadcast_arrays(0.5 * _mv(S, nu + x), 0.5 * _mv(S, nu - x)))
+    out = end_effector_acceleration(f, qd, np.stack([qdd, np.zeros_like(qdd)]))
+    return out[0] - out[1]
+
+
+def passivity_torque(
+    model: MobileManipulator,
+    q: np.ndarray,
+    nu: np.ndarray,
+    x: np.ndarray,
+    a: np.ndarray,
+    frames: Frames | None = None,
+) -> np.ndarray:
+    r""":math:`T = \tilde M a + \tilde C(q, \nu)x + \tilde g + \tilde F(\nu)`, shape (..., 2 + n).
+
+    The Christoffel product :math:`C(\tilde S\nu)\tilde Sx` is the symmetric bilinear form of
+    the Newton-Euler velocity terms (whose quadratic form is :math:`C(\dot q)\dot q`), so
+    two recursive passes give :math:`T` exactly:
+    :math:`\tilde S^T[\mathrm{ID}(\tilde S(\nu + x)/2, \tilde Sa + \dot{\tilde S}(\nu)x, g)
+    - \mathrm{ID}(\tilde S(\nu - x)/2, 0, 0)] + \tilde F(\nu)`. At ``x = nu``, ``a = nu_dot``
+    it is :math:`\tilde M\dot\nu + \tilde b` (:meth:`MobileManipulator.reduced_dynamics`).
+    """
+    q, nu, x, a = (np.asarray(v, dtype=float) for v in (q, nu, x, a))
+    f = model.frames(q) if frames is None else frames
+    S = model.null_space(q)
+    acc = _mv(S, a) + _mv(model.null_space_rate(q, nu), x)
+    out = np.einsum("...ji,...j->...i", S, _polarised(model, f, S, nu, x, acc, model._dyn))
+    return out + model._reduced_friction(q, nu)
+
+
+def _polarised(
+    model: MobileManipulator,
+    f: Frames,
+    S: np.ndarray,
+    nu: np.ndarray,
+    x: np.ndarray,
+    acc: np.ndarray,
+    dyn: Any,
+    lead: tuple[int, ...] = (),
+) -> np.ndarray:
+    r""":math:`\mathrm{ID}(\tilde S(\nu + x)/2, a, g) - \mathrm{ID}(\tilde S(\nu - x)/2, 0, 0)` in one pass.
+
+    The two Newton-Euler passes are stacked on a leading axis (``lead`` more axes follow it,
+    for the regressor's unit bodies). Gravity then cancels between them, so its generalised
+    force is added by a third pass, except on a planar arm, where it does no work (every
+    axis vertical: zero exactly).
+    """
+    plus, minus = np.broadcast_arrays(0.5 * _mv(S, nu + x), 0.5 * _mv(S, nu - x))
+    shape = (2, *lead, *plus.shape)
+    qd = np.broadcast_to(
+        np.stack([plus, minus]).reshape((2,) + (1,) * len(lead) + plus.shape), shape
+    )
+    qdd = np.zeros(shape)
+    qdd[0] = acc
+    out = inverse_dynamics(f, dyn, qd, qdd, 0.0)
+    out = out[0] - out[1]
+    if model.gravity and not isinstance(model.arm, PlanarArm):
+        out = out + inverse_dynamics(
+            f, dyn, np.zeros(shape[1:]), np.zeros(shape[1:]), model.gravity
+        )
+    return out
+
+
+# ---------------------------------------------------------------------- the regressor
+def _planar(model: MobileManipulator, what: str) -> PlanarArm:
+    if not isinstance(model, MobileManipulator) or not isinstance(model.arm, PlanarArm):
+        raise ValueError(
+            f"model = {show(model)}: {what} is derived for a MobileManipulator with a PlanarArm"
+        )
+    return model.arm
+
+
+def parameter_names(model: MobileManipulator) -> tuple[str, ...]:
+    """Names of the regressor's parameters, in the order of :func:`parameters`."""
+    arm = _planar(model, "the regressor")
+    links = []
+    for i in range(arm.n_joints):
+        links += [f"link{i}_mass", f"link{i}_first_moment", f"link{i}_inertia"]
+    return ("platform_mass", "platform_inertia", *links, "friction", "coulomb")
+
+
+def parameters(model: MobileManipulator) -> np.ndarray:
+    r""":math:`\theta` of ``model``: SI units, see :data:`parameter_names` (shape (4 + 3n,))."""
+    arm = _planar(model, "the regressor")
+    p = model.platform.params
+    out = [float(p.mass), float(p.inertia)]
+    for m, c, izz in zip(arm.masses, arm.com, arm.link_inertias, strict=True):
+        out += [m, m * c, izz + m * c * c]
+    return np.array([*out, float(p.friction), float(p.coulomb)])
+
+
+def with_parameters(model: MobileManipulator, theta: Any) -> MobileManipulator:
+    """``model`` with the inertial and friction parameters ``theta`` (:func:`parameters`' order).
+
+    Raises
+    ------
+    ValueError
+        If ``theta`` has the wrong size or describes no physical body (a mass or a moment of
+        inertia about the centre of mass <= 0, negative friction).
+    """
+    arm = _planar(model, "with_parameters")
+    n = arm.n_joints
+    th = np.asarray(theta, dtype=float)
+    if th.shape != (4 + 3 * n,) or not np.all(np.isfinite(th)):
+        raise ValueError(f"theta = {show(theta)}: must be {4 + 3 * n} finite numbers")
+    m, h, J = th[2:-2:3], th[3:-2:3], th[4:-2:3]
+    if np.any(m <= 0):
+        raise ValueError(f"theta = {show(th.tolist())}: every link mass must be > 0")
+    izz = J - h * h / m
+    if np.any(izz <= 0):
+        raise ValueError(
+            f"theta = {show(th.tolist())}: a link's inertia about its joint must exceed m c^2"
+        )
+    new_arm = PlanarArm(
+        lengths=arm.lengths, masses=m, com=h / m, inertias=izz, joint_limits=arm.joint_limits
+    )
+    params = dataclasses.replace(
+        model.platform.params, mass=th[0], inertia=th[1], friction=th[-2], coulomb=th[-1]
+    )
+    platform = Platform(params, model=model.platform.model)
+    return MobileManipulator(platform, new_arm, mount=model.mount, gravity=model.gravity)
+
+
+def regressor(
+    model: MobileManipulator, q: np.ndarray, nu: np.ndarray, x: np.ndarray, a: np.ndarray
+) -> np.ndarray:
+    r""":math:`Y(q, \nu, x, a)` with :math:`Y\theta = \tilde Ma + \tilde C(q,\nu)x + \tilde g + \tilde F(\nu)`.
+
+    Newton-Euler is linear in each body's inertial parameters, so column ``j`` is
+    :func:`passivity_torque` of a chain of "unit bodies" carrying only parameter ``j`` (a unit
+    mass at the joint; a unit mass one metre along the link minus the first two; a unit yaw
+    inertia), all columns in one vectorised pass; the friction columns are the platform's
+    :math:`\tilde F` with unit viscous and unit Coulomb coefficients (the Coulomb smoothing
+    width, the geometry and the wheel radius are known). The identity is tested against
+    :func:`passivity_torque` of random models.
+
+    Returns
+    -------
+    ndarray, shape (..., 2 + n, 4 + 3n)
+    """
+    arm = _planar(model, "the regressor")
+    shape, (q2, nu2, x2, a2) = _flat(model, q, nu, x, a)
+    N, n = q2.shape[0], arm.n_joints
+    P = 2 + 3 * n
+    f = model.frames(q2)
+    c = np.broadcast_to(f.o, (P, N, n, 3)).copy()
+    inertia = np.zeros((P, N, n, 3, 3))
+    m_B, I_B, masses = np.zeros(P), np.zeros(P), np.zeros((n, P))
+    m_B[0], I_B[1] = 1.0, 1.0
+    for i in range(n):
+        k = 2 + 3 * i
+        masses[i, k] = masses[i, k + 1] = 1.0
+        c[k + 1, :, i] += f.R[:, i, :, 0]  # one metre along the link
+        zi = f.z[:, i]
+        inertia[k + 2, :, i] = zi[:, :, None] * zi[:, None, :]
+    units = dataclasses.replace(f, c=c, I=inertia)
+    dyn = (m_B[:, None, None], I_B[:, None], [masses[i][:, None, None] for i in range(n)])
+    S = model.null_space(q2)
+    acc = _mv(S, a2) + _mv(model.null_space_rate(q2, nu2), x2)
+    out = _polarised(model, units, S, nu2, x2, acc, dyn, lead=(P,))
+    cols = np.einsum("nji,pnj->nip", S, out)  # (N, 2 + n, P)
+    for i in range(n):  # (1, 1, 1) -> first-moment column = (mass 1 at 1 m) - mass - inertia
+        k = 2 + 3 * i
+        cols[..., k + 1] -= cols[..., k] + cols[..., k + 2]
+    Y = np.zeros((N, model.n_nu, P + 2))
+    Y[..., :P] = cols
+    p = model.platform.params
+    for j, (fv, fc) in enumerate(((1.0, 0.0), (0.0, 1.0))):
+        unit = Platform(dataclasses.replace(p, friction=fv, coulomb=fc), model=model.platform.model)
+        Y[:, :2, P + j] = unit.reduced_friction(q2[:, :3], nu2[:, :2])
+    return Y.reshape((*shape, model.n_nu, P + 2))
+
+
+def declared_parameter_bound(
+    model: MobileManipulator,
+    relative: float = 0.0,
+    payload_mass: float = 0.0,
+    payload_inertia: float = 0.0,
+    friction: float = 0.0,
+    coulomb: float = 0.0,
+) -> np.ndarray:
+    r"""Bound :math:`\delta` on :math:`|\theta - \hat\theta|` from physical statements.
+
+    Every inertial parameter of ``model`` may be off by ``relative`` of its value; a payload
+    of at most ``payload_mass`` (kg, a point at the tool, plus ``payload_inertia`` kg m^2 about
+    it) may add :math:`(m_L, m_Ll, m_Ll^2 + I_L)` to the last link's three parameters
+    (:math:`l` the last link's length); the wheels' viscous and Coulomb coefficients may be off
+    by ``friction`` (N m s/rad) and ``coulomb`` (N m).
+    """
+    arm = _planar(model, "the declared bound")
+    for name, value in (
+        ("relative", relative),
+        ("payload_mass", payload_mass),
+        ("payload_inertia", payload_inertia),
+        ("friction", friction),
+        ("coulomb", coulomb),
+    ):
+        _nonneg(name, value)
+    delta = relative * np.abs(parameters(model))
+    delta[-2:] = (friction, coulomb)
+    length = float(arm.lengths[-1])
+    delta[-5:-2] += (
+        payload_mass,
+        payload_mass * length,
+        payload_mass * length**2 + payload_inertia,
+    )
+    return delta
+
+
+def uncertainty_bound(Y: np.ndarray, delta: np.ndarray, disturbance: float) -> np.ndarray:
+    r""":math:`\rho = \sum_j |Y_{:,j}|\delta_j + \bar d \ge |\Delta|` (Euclidean norms), shape (...,)."""
+    return np.linalg.norm(Y, axis=-2) @ delta + disturbance
+
+
+# ---------------------------------------------------------------------- the laws
+def _vector(name: str, value: Any, size: int, rule: str = ">= 0") -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float) * np.ones(size)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {show(value)}: must be one number or {size} numbers") from None
+    ok = arr >= 0 if rule == ">= 0" else arr > 0
+    if arr.shape != (size,) or not np.all(np.isfinite(arr)) or not np.all(ok):
+        raise ValueError(f"{name} = {show(value)}: must be one or {size} finite numbers {rule}")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class ComputedTorque(TorqueController):
+    r"""The nominal exact-model law: the whole-body command and the passivity-based computed torque.
+
+    :math:`u = T(q, \nu, \nu_c, \dot\nu_c) + K_Ds` on the controller's own ``model`` (see the
+    module docstring), ``w = 0``.
+
+    Stability: with an exact model and no disturbance, :math:`\Delta = 0` and
+    :math:`\dot W = -s^TK_Ds \le -\alpha W`, :math:`\alpha = 2\lambda_\min(K_D)/\bar\lambda`
+    (:math:`\bar\lambda` bounding :math:`\lambda_\max(\tilde M)` along the motion): :math:`s`
+    converges exponentially, hence :math:`\dot e + \Lambda e \to 0` and the platform follows
+    the velocity-gain law's command (Slotine and Li 1987; paper Eq. (15)-(18)). Under a model
+    error :math:`\Delta \neq 0` nothing rejects it: :math:`s` settles where
+    :math:`K_Ds \approx \Delta`.
+
+    Parameters
+    ----------
+    model : MobileManipulator
+        The controller's model (its arm must have ``n = task_dim`` joints).
+    kinematic : KinematicController
+        The platform's velocity law (e.g. :class:`~nonholo.controllers.VelocityGain`).
+    lam : float
+        :math:`\Lambda` (1/s), > 0: the task error's rate in the arm's command.
+    kv : float
+        :math:`k_v` (1/s), > 0: :math:`K_D = k_v\,\mathrm{diag}(\hat{\tilde M}(0))`.
+    """
+
+    model: MobileManipulator
+    kinematic: KinematicController | None = None
+    lam: float = 5.0
+    kv: float = 10.0
+
+    name: ClassVar[str] = "computed_torque"
+
+    def __post_init__(self) -> None:
+        self._check()
+
+    def _check(self) -> None:
+        if not isinstance(self.model, MobileManipulator):
+            raise ValueError(f"model = {show(self.model)}: must be a MobileManipulator")
+        if not isinstance(self.kinematic, KinematicController):
+            raise ValueError(
+                f"kinematic = {show(self.kinematic)}: must be a KinematicController "
+                "(e.g. nonholo.controllers.VelocityGain)"
+            )
+        if self.model.n_joints != self.model.task_dim:
+            raise ValueError(
+                f"model: the arm has {self.model.n_joints} joints for a {self.model.task_dim}-D "
+                "task; the whole-body velocity command needs a square arm Jacobian "
+                f"(n = {self.model.task_dim})"
+            )
+        object.__setattr__(self, "lam", _gain("lam", self.lam))
+        object.__setattr__(self, "kv", _gain("kv", self.kv))
+        M0 = self.model.reduced_mass_matrix(np.zeros(self.model.n_q))
+        KD = self.kv * np.diag(M0).copy()
+        KD.setflags(write=False)
+        object.__setattr__(self, "K_D", KD)
+
+    # -------------------------------------------------------------- command
+    def command(
+        self,
+        t: float,
+        q: np.ndarray,
+        nu: np.ndarray,
+        ref: WholeBodySample,
+        frames: Frames | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        r"""``(nu_c, nu_c_dot)``: the whole-body command and its exact rate, each (..., 2 + n).
+
+        ``frames``: the model's :meth:`~MobileManipulator.frames` at ``q``, if already formed.
+        """
+        if ref.base is None:
+            raise ValueError(
+                "reference: the whole-body laws need a reference cart for the platform "
+                "(WholeBodyReference(base=...))"
+            )
+        model, k = self.model, self.model.task_dim
+        V = nu[..., :2]
+        V_c, V_c_dot = self.kinematic.command_rate(t, q[..., :3], V, ref.base, model.com_offset)
+        shape = np.broadcast_shapes(q.shape[:-1], nu.shape[:-1])
+        V_c = np.broadcast_to(V_c, (*shape, 2))
+        V_c_dot = np.broadcast_to(V_c_dot, (*shape, 2))
+        p, J, _ = model.task_terms(q, nu)
+        J = J[..., :k, :]
+        Jb, Ja = J[..., :2], J[..., 2:]
+        e = ref.ee.p[..., :k] - p[..., :k]
+        e_dot = ref.ee.p_dot[..., :k] - _mv(J, nu)
+        qa_c = np.linalg.solve(Ja, (ref.ee.p_dot[..., :k] + self.lam * e - _mv(Jb, V_c))[..., None])
+        nu_c = np.concatenate([V_c, qa_c[..., 0]], axis=-1)
+        Jd_nuc = jacobian_rate_times(model, q, nu, nu_c, frames)[..., :k]
+        rhs = ref.ee.p_ddot[..., :k] + self.lam * e_dot - Jd_nuc - _mv(Jb, V_c_dot)
+        qa_c_dot = np.linalg.solve(Ja, rhs[..., None])[..., 0]
+        return nu_c, np.concatenate([V_c_dot, qa_c_dot], axis=-1)
+
+    # -------------------------------------------------------------- torque
+    def nominal_torque(
+        self,
+        q: np.ndarray,
+        nu: np.ndarray,
+        nu_c: np.ndarray,
+        nu_c_dot: np.ndarray,
+        frames: Frames | None = None,
+    ) -> np.ndarray:
+        r""":math:`\hat T`: the model's :func:`passivity_torque` (generalised forces)."""
+        return passivity_torque(self.model, q, nu, nu_c, nu_c_dot, frames)
+
+    def robust_term(
+        self, q: np.ndarray, nu: np.ndarray, nu_c: np.ndarray, nu_c_dot: np.ndarray, s: np.ndarray
+    ) -> np.ndarray:
+        """The robust term ``w`` (generalised forces); zero for the nominal law."""
+        return np.zeros_like(s)
+
+    def output(
+        self, t: float, q: np.ndarray, V: np.ndarray, z: np.ndarray, ref: WholeBodySample
+    ) -> TorqueOutput:
+        """Torques; ``V_c`` is the whole-body command :math:`\\nu_c`."""
+        q, nu = np.asarray(q, dtype=float), np.asarray(V, dtype=float)
+        f = self.model.frames(q)
+        nu_c, nu_c_dot = self.command(t, q, nu, ref, f)
+        s = nu_c - nu
+        u = (
+            self.nominal_torque(q, nu, nu_c, nu_c_dot, f)
+            + self.K_D * s
+            + self.robust_term(q, nu, nu_c, nu_c_dot, s)
+        )
+        return TorqueOutput(self.model.torques_for(u), nu_c, np.zeros((*s.shape[:-1], 0)))
+
+
+@dataclass(frozen=True, eq=False)
+class _Bounded(ComputedTorque):
+    """A law with the declared bound: ``parameter_bound`` (delta) and ``disturbance_bound``."""
+
+    parameter_bound: Any = None
+    disturbance_bound: float = 0.0
+
+    def _check(self) -> None:
+        super()._check()
+        P = len(parameter_names(self.model))
+        delta = _vector(
+            "parameter_bound", 0.0 if self.parameter_bound is None else self.parameter_bound, P
+        )
+        object.__setattr__(self, "parameter_bound", delta)
+        object.__setattr__(
+            self, "disturbance_bound", _nonneg("disturbance_bound", self.disturbance_bound)
+        )
+
+    def bound(
+        self, q: np.ndarray, nu: np.ndarray, nu_c: np.ndarray, nu_c_dot: np.ndarray
+    ) -> np.ndarray:
+        r""":math:`\rho(q, \nu, \nu_c, \dot\nu_c) \ge |\Delta|` (:func:`uncertainty_bound`), (...,)."""
+        Y = regressor(self.model, q, nu, nu_c, nu_c_dot)
+        return uncertainty_bound(Y, self.parameter_bound, self.disturbance_bound)
+
+
+@dataclass(frozen=True, eq=False)
+class RobustDampingWholeBody(_Bounded):
+    r"""Lyapunov redesign by nonlinear damping against the declared bound: :math:`w = \kappa\rho^2 s`.
+
+    Stability (uniform ultimate boundedness; Krstić, Kanellakopoulos and Kokotović 1995,
+    Sec. 2.5, on Slotine and Li's structure). For every plant and disturbance within the
+    declared bound (:math:`|\theta_j - \hat\theta_j| \le \delta_j`, :math:`|d| \le \bar d`, so
+    :math:`|\Delta| \le \rho`),
+    :math:`s^T\Delta - \kappa\rho^2|s|^2 \le \rho|s| - \kappa\rho^2|s|^2 \le 1/(4\kappa)`, so
+
+    .. math::
+        \dot W \le -s^TK_Ds + \frac{1}{4\kappa} \le -\alpha W + \frac{1}{4\kappa}, \qquad
+        W(t) \le W(0)e^{-\alpha t} + \frac{1}{4\kappa\alpha}(1 - e^{-\alpha t}),
+
+    :math:`\alpha = 2\lambda_\min(K_D)/\bar\lambda`, :math:`\bar\lambda \ge \lambda_\max(\tilde M(q))`
+    along the motion (comparison lemma): :math:`|s|` is ultimately below
+    :math:`\sqrt{2W_\infty/\underline\lambda}`, proportional to :math:`1/\sqrt\kappa` (tested
+    along a mismatched, disturbed run). The task error follows through
+    :math:`\dot e + \Lambda e = Js`.
+
+    Parameters
+    ----------
+    model, kinematic, lam, kv :
+        As for :class:`ComputedTorque`.
+    kappa : float
+        :math:`\kappa` (1/(N m s)), > 0.
+    parameter_bound : sequence of 4 + 3n floats
+        :math:`\delta` (SI units of :func:`parameters`), >= 0; see :func:`declared_parameter_bound`.
+    disturbance_bound : float
+        :math:`\bar d` (N, N m), >= 0: bound on the generalised disturbance's norm.
+    """
+
+    kappa: float = 1.0
+
+    name: ClassVar[str] = "robust_damping"
+
+    def _check(self) -> None:
+        super()._check()
+        object.__setattr__(self, "kappa", _gain("kappa", self.kappa))
+
+    def robust_term(self, q, nu, nu_c, nu_c_dot, s):  # type: ignore[no-untyped-def]
+        """:math:`\\kappa\\rho^2 s`."""
+        rho = self.bound(q, nu, nu_c, nu_c_dot)
+        return self.kappa * (rho * rho)[..., None] * s
+
+
+@dataclass(frozen=True, eq=False)
+class SlidingModeWholeBody(_Bounded):
+    r"""Sliding mode with a boundary layer: :math:`w = (\rho + \eta)\,s/\max(|s|, \varepsilon)`.
+
+    Stability (Slotine and Li 1991, Sec. 7.4 and 9.3, the vector form). Outside the layer
+    :math:`|s| > \varepsilon`, :math:`s^T(\Delta - w) \le \rho|s| - (\rho + \eta)|s| = -\eta|s|`,
+    so :math:`\dot W \le -s^TK_Ds - \eta|s| \le -\eta\sqrt{2W/\bar\lambda}`: :math:`\sqrt W`
+    falls at least at the rate :math:`\eta/\sqrt{2\bar\lambda}`, and :math:`s` reaches the
+    layer (:math:`|s| \le \sqrt{2W/\underline\lambda} \le \varepsilon`) no later than
+
+    .. math::
+        t_r = \sqrt{2\bar\lambda}\,\big(\sqrt{W(0)} - \varepsilon\sqrt{\underline\lambda/2}\big)/\eta,
+
+    (:math:`\underline\lambda, \bar\lambda` bounding the eigenvalues of :math:`\tilde M` along the
+    motion); afterwards :math:`W` can grow only inside the layer, so
+    :math:`|s| \le \varepsilon\sqrt{\bar\lambda/\underline\lambda}` for all later times (both
+    tested). Inside the layer the term is the linear :math:`(\rho + \eta)s/\varepsilon`: no
+    chattering of the ideal switching law, at the price of an error of order
+    :math:`\varepsilon`; its residual chattering is measured as the torque's total variation.
+
+    Parameters
+    ----------
+    model, kinematic, lam, kv, parameter_bound, disturbance_bound :
+        As for :class:`RobustDampingWholeBody`.
+    eta : float
+        Reaching margin :math:`\eta` (N), > 0.
+    epsilon : float
+        Boundary-layer width :math:`\varepsilon` (of :math:`|s|`, SI velocities), > 0.
+    """
+
+    eta: float = 1.0
+    epsilon: float = 0.05
+
+    name: ClassVar[str] = "sliding_mode"
+
+    def _check(self) -> None:
+        super()._check()
+        object.__setattr__(self, "eta", _gain("eta", self.eta))
+        object.__setattr__(self, "epsilon", _gain("epsilon", self.epsilon))
+
+    def robust_term(self, q, nu, nu_c, nu_c_dot, s):  # type: ignore[no-untyped-def]
+        """:math:`(\\rho + \\eta)\\,s/\\max(|s|, \\varepsilon)`."""
+        rho = self.bound(q, nu, nu_c, nu_c_dot)
+        norm = np.maximum(np.linalg.norm(s, axis=-1), self.epsilon)
+        return ((rho + self.eta) / norm)[..., None] * s
+
+    def reaching_time(self, W0: float, lam_min: float, lam_max: float) -> float:
+        """:math:`t_r` of the class docstring (s) for :math:`W(0)` and the eigenvalue bounds."""
+        return float(
+            np.sqrt(2 * lam_max)
+            * max(np.sqrt(W0) - self.epsilon * np.sqrt(lam_min / 2), 0.0)
+            / self.eta
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class AdaptiveWholeBody(ComputedTorque):
+    r"""Slotine and Li's adaptive law on the whole-body regressor: :math:`u = Y\hat\theta + K_Ds`.
+
+    States
+        :math:`\hat\theta` (:func:`parameter_names`), starting at the controller model's
+        :func:`parameters`.
+
+    .. math::
+        \dot{\hat\theta} = \Gamma Y(q, \nu, \nu_c, \dot\nu_c)^T s, \qquad
+        \Gamma = \mathrm{diag}(\gamma).
+
+    Stability (Slotine and Li 1987): for a plant of the regressor's class (:math:`T = Y\theta`
+    exactly: any link masses and inertias, a payload at the tool, wheel friction of the known
+    Coulomb width) and no disturbance, :math:`\tilde M\dot s = -\tilde Cs - K_Ds + Y\tilde\theta`,
+    :math:`\tilde\theta = \theta - \hat\theta`, and
+
+    .. math::
+        V = \tfrac12 s^T\tilde Ms + \tfrac12\tilde\theta^T\Gamma^{-1}\tilde\theta, \qquad
+        \dot V = -s^TK_Ds \le 0,
+
+    so :math:`s \in L_2 \cap L_\infty`, :math:`\hat\theta` bounded, and :math:`s \to 0`
+    (Barbalat's lemma; :math:`\dot s` bounded while the arm stays away from its singularities).
+    :math:`V` is non-increasing along every run (tested). If :math:`Y` along the motion is
+    persistently exciting, :math:`\int_t^{t+T_0}Y^TY \ge \beta I`, :math:`\hat\theta \to \theta`
+    (tested on a figure eight of the end effector with the platform driving). A disturbance
+    breaks :math:`\dot V \le 0` (no projection or leakage here: parameter drift is possible
+    under disturbances; the robust laws cover that case).
+
+    Parameters
+    ----------
+    model, kinematic, lam, kv :
+        As for :class:`ComputedTorque`; the model's parameters are the initial estimate.
+    adaptation_gains : float or sequence of 4 + 3n floats
+        :math:`\gamma` (SI units of :math:`\theta^2/(\text{N m})`), > 0.
+    """
+
+    adaptation_gains: Any = 1.0
+
+    name: ClassVar[str] = "adaptive"
+
+    def _check(self) -> None:
+        super()._check()
+        P = len(parameter_names(self.model))
+        object.__setattr__(
+            self, "adaptation_gains", _vector("adaptation_gains", self.adaptation_gains, P, "> 0")
+        )
+        object.__setattr__(self, "n_states", P)
+
+    def initial_state(self, batch: int | None) -> np.ndarray:
+        """:math:`\\hat\\theta(0)`: the model's parameters, (P,) or (batch, P)."""
+        th = parameters(self.model)
+        return th.copy() if batch is None else np.tile(th, (batch, 1))
+
+    def output(
+        self, t: float, q: np.ndarray, V: np.ndarray, z: np.ndarray, ref: WholeBodySample
+    ) -> TorqueOutput:
+        """Torques, :math:`\\nu_c` and :math:`\\dot{\\hat\\theta}`."""
+        q, nu = np.asarray(q, dtype=float), np.asarray(V, dtype=float)
+        nu_c, nu_c_dot = self.command(t, q, nu, ref, self.model.frames(q))
+        s = nu_c - nu
+        Y = regressor(self.model, q, nu, nu_c, nu_c_dot)
+        u = _mv(Y, np.asarray(z, dtype=float)) + self.K_D * s
+        z_dot = self.adaptation_gains * np.einsum("...ij,...i->...j", Y, s)
+        return TorqueOutput(self.model.torques_for(u), nu_c, z_dot)
+
+
+@dataclass(frozen=True, eq=False)
+class NeuralWholeBody(ComputedTorque):
+    r"""An RBF network learns online what the model's :math:`\hat T` gets wrong (Lewis et al. 1999).
+
+    States
+        the output weights :math:`\hat W` (``n_centres`` x (2 + n), flattened row-major),
+        starting at zero.
+
+    .. math::
+        u = \hat T + \hat W^T\sigma(x) + K_Ds, \qquad
+        \dot{\hat W} = F\big(\sigma(x)s^T - \kappa_e|s|\hat W\big),
+
+    with Gaussian RBFs :math:`\sigma_j(x) = \exp(-|x - c_j|^2/(2h^2))` of the scaled input
+    :math:`x = (q_a/\pi, \nu/s_\nu, \dot\nu_c/s_a)` at fixed centres :math:`c_j` drawn once
+    (seeded, uniform in :math:`[-1, 1]`), :math:`h` the width, and the e-modification
+    :math:`-\kappa_e F|s|\hat W` (Narendra and Annaswamy) that bounds the weights without
+    persistent excitation. With zero weights it is :class:`ComputedTorque`.
+
+    Stability (Lewis, Jagannathan and Yeşildirek 1999, Thm 4.1.1 in the one-layer form).
+    Assume :math:`\Delta = W^T\sigma(x) + \varepsilon(x)` with :math:`\|W\|_F \le W_M`,
+    :math:`|\varepsilon| \le \varepsilon_N` on the compact set the inputs stay in. Then
+    :math:`L = W + \tfrac{1}{2F}\|\tilde W\|_F^2` has
+
+    .. math::
+        \dot L \le -|s|\Big(k_\min|s| + \kappa_e\big(\|\tilde W\|_F - \tfrac{W_M}{2}\big)^2
+            - \tfrac{\kappa_eW_M^2}{4} - \varepsilon_N\Big),
+
+    negative outside :math:`|s| > (\kappa_eW_M^2/4 + \varepsilon_N)/k_\min` or
+    :math:`\|\tilde W\|_F > W_M/2 + \sqrt{W_M^2/4 + \varepsilon_N/\kappa_e}`: :math:`s` and
+    :math:`\hat W` are uniformly ultimately bounded. The weight bound along a run,
+    :math:`\|\hat W\|_F \le \max(\|\hat W(0)\|_F, \sqrt{n_c}/\kappa_e)` (from
+    :math:`\frac{d}{dt}\|\hat W\|_F^2 \le 2F|s|\|\hat W\|_F(\sqrt{n_c} - \kappa_e\|\hat W\|_F)`,
+    since :math:`|\sigma| \le \sqrt{n_c}`), holds for any plant and is tested.
+
+    Parameters
+    ----------
+    model, kinematic, lam, kv :
+        As for :class:`ComputedTorque`.
+    n_centres : int
+        Number of RBF centres, >= 1.
+    width : float
+        :math:`h`, > 0 (in the scaled input).
+    learning_rate : float
+        :math:`F`, > 0.
+    kappa_e : float
+        :math:`\kappa_e`, > 0.
+    velocity_scale, acceleration_scale : float
+        :math:`s_\nu, s_a` (> 0): the inputs' scales.
+    seed : int
+        Seed of the centres.
+    """
+
+    n_centres: int = 64
+    width: float = 0.6
+    learning_rate: float = 50.0
+    kappa_e: float = 0.1
+    velocity_scale: float = 1.0
+    acceleration_scale: float = 2.0
+    seed: int = 0
+
+    name: ClassVar[str] = "neural"
+
+    def _check(self) -> None:
+        super()._check()
+        nc = self.n_centres
+        if isinstance(nc, bool) or not isinstance(nc, int | np.integer) or nc < 1:
+            raise ValueError(f"n_centres = {show(nc)}: must be a whole number >= 1")
+        for name in ("width", "learning_rate", "kappa_e", "velocity_scale", "acceleration_scale"):
+            object.__setattr__(self, name, _gain(name, getattr(self, name)))
+        n_in = self.model.n_joints + 2 * self.model.n_nu
+        centres = np.random.default_rng(self.seed).uniform(-1.0, 1.0, (int(nc), n_in))
+        centres.setflags(write=False)
+        object.__setattr__(self, "centres", centres)
+        object.__setattr__(self, "n_states", int(nc) * self.model.n_nu)
+
+    def features(self, q: np.ndarray, nu: np.ndarray, nu_c_dot: np.ndarray) -> np.ndarray:
+        r""":math:`\sigma(x)`, shape (..., n_centres)."""
+        x = np.concatenate(
+            [q[..., 3:] / np.pi, nu / self.velocity_scale, nu_c_dot / self.acceleration_scale],
+            axis=-1,
+        )
+        d2 = np.sum((x[..., None, :] - self.centres) ** 2, axis=-1)
+        return np.exp(-d2 / (2.0 * self.width**2))
+
+    def output(
+        self, t: float, q: np.ndarray, V: np.ndarray, z: np.ndarray, ref: WholeBodySample
+    ) -> TorqueOutput:
+        """Torques, :math:`\\nu_c` and the weight rates."""
+        q, nu = np.asarray(q, dtype=float), np.asarray(V, dtype=float)
+        f = self.model.frames(q)
+        nu_c, nu_c_dot = self.command(t, q, nu, ref, f)
+        s = nu_c - nu
+        nn = self.model.n_nu
+        W = np.asarray(z, dtype=float).reshape((*np.shape(z)[:-1], self.n_centres, nn))
+        sig = self.features(q, nu, nu_c_dot)
+        u = self.nominal_torque(q, nu, nu_c, nu_c_dot, f) + np.einsum("...ji,...j->...i", W, sig)
+        u = u + self.K_D * s
+        s_norm = np.linalg.norm(s, axis=-1)[..., None, None]
+        W_dot = self.learning_rate * (
+            sig[..., :, None] * s[..., None, :] - self.kappa_e * s_norm * W
+        )
+        return TorqueOutput(self.model.torques_for(u), nu_c, W_dot.reshape((*W_dot.shape[:-2], -1)))
+
+
+#: The whole-body laws by their names in a comparison.
+ROBUST_LAWS: dict[str, type[ComputedTorque]] = {
+    cls.name: cls
+    for cls in (
+        ComputedTorque,
+        RobustDampingWholeBody,
+        SlidingModeWholeBody,
+        AdaptiveWholeBody,
+        NeuralWholeBody,
+    )
+}
