@@ -50,8 +50,9 @@ Every law here applies
       = Y(q, \nu, \nu_c, \dot\nu_c)\,\theta,
 
 :math:`\hat T` the controller's model's :math:`T` (:func:`passivity_torque`, or
-:math:`Y\hat\theta` with adapted :math:`\hat\theta`), :math:`K_D = k_v\,\mathrm{diag}(\hat{\tilde M}(0))`
-and a robust term :math:`w`. Substituting, with :math:`\Delta = T - \hat T - d`,
+:math:`Y\hat\theta` with adapted :math:`\hat\theta`), :math:`K_D = k_vD`,
+:math:`D = \mathrm{diag}(\hat{\tilde M}(0))` (the model's inertia at the zero configuration:
+every velocity error then decays at about the rate :math:`k_v`), and a robust term :math:`w`. Substituting, with :math:`\Delta = T - \hat T - d`,
 
 .. math::
     \tilde M\dot s = -\tilde C s - K_D s + \Delta - w, \qquad
@@ -62,8 +63,11 @@ reduction). The linear-in-parameters regressor :math:`Y` (:func:`regressor`) of 
 has the parameters :data:`parameter_names`: the platform's mass and yaw inertia, each link's
 mass, first moment :math:`m_ic_i` and inertia about its joint :math:`I_i + m_ic_i^2` (a
 payload at the tool changes the last three), and the wheels' viscous and Coulomb friction.
-The declared bound :math:`|\theta_j - \hat\theta_j| \le \delta_j`, :math:`|d| \le \bar d` gives
-:math:`|\Delta| \le \rho = \sum_j |Y_{:,j}|\,\delta_j + \bar d` (:func:`uncertainty_bound`).
+The declared bound :math:`|\theta_j - \hat\theta_j| \le \delta_j`, :math:`|d| \le \bar d` gives, in the
+norm :math:`|s|_D = \sqrt{s^TDs}` and its dual (:math:`s^T\Delta \le |s|_D|\Delta|_{D^{-1}}`),
+:math:`|\Delta|_{D^{-1}} \le \rho = \sum_j |D^{-1/2}Y_{:,j}|\,\delta_j + \bar d/\sqrt{\min_i D_{ii}}`
+(:func:`uncertainty_bound`). The robust terms act along :math:`Ds`, so that every joint sees
+the same rate whatever its inertia.
 
 References
 ----------
@@ -366,9 +370,15 @@ def declared_parameter_bound(
     return delta
 
 
-def uncertainty_bound(Y: np.ndarray, delta: np.ndarray, disturbance: float) -> np.ndarray:
-    r""":math:`\rho = \sum_j |Y_{:,j}|\delta_j + \bar d \ge |\Delta|` (Euclidean norms), shape (...,)."""
-    return np.linalg.norm(Y, axis=-2) @ delta + disturbance
+def uncertainty_bound(
+    Y: np.ndarray, delta: np.ndarray, disturbance: float, metric: np.ndarray
+) -> np.ndarray:
+    r""":math:`\rho \ge |\Delta|_{D^{-1}}` (module docstring), shape (...,).
+
+    ``Y`` (..., 2 + n, P), ``delta`` (P,), ``metric`` :math:`D`'s diagonal (2 + n,).
+    """
+    scaled = Y / np.sqrt(metric)[:, None]
+    return np.linalg.norm(scaled, axis=-2) @ delta + disturbance / np.sqrt(np.min(metric))
 
 
 # ---------------------------------------------------------------------- the laws
@@ -392,8 +402,8 @@ class ComputedTorque(TorqueController):
     module docstring), ``w = 0``.
 
     Stability: with an exact model and no disturbance, :math:`\Delta = 0` and
-    :math:`\dot W = -s^TK_Ds \le -\alpha W`, :math:`\alpha = 2\lambda_\min(K_D)/\bar\lambda`
-    (:math:`\bar\lambda` bounding :math:`\lambda_\max(\tilde M)` along the motion): :math:`s`
+    :math:`\dot W = -s^TK_Ds \le -\alpha W`, :math:`\alpha = 2k_v/\bar\lambda`
+    (:math:`s^T\tilde Ms \le \bar\lambda s^TDs` along the motion): :math:`s`
     converges exponentially, hence :math:`\dot e + \Lambda e \to 0` and the platform follows
     the velocity-gain law's command (Slotine and Li 1987; paper Eq. (15)-(18)). Under a model
     error :math:`\Delta \neq 0` nothing rejects it: :math:`s` settles where
@@ -408,7 +418,7 @@ class ComputedTorque(TorqueController):
     lam : float
         :math:`\Lambda` (1/s), > 0: the task error's rate in the arm's command.
     kv : float
-        :math:`k_v` (1/s), > 0: :math:`K_D = k_v\,\mathrm{diag}(\hat{\tilde M}(0))`.
+        :math:`k_v` (1/s), > 0: :math:`K_D = k_vD`, :math:`D = \mathrm{diag}(\hat{\tilde M}(0))`.
     """
 
     model: MobileManipulator
@@ -437,9 +447,11 @@ class ComputedTorque(TorqueController):
             )
         object.__setattr__(self, "lam", _gain("lam", self.lam))
         object.__setattr__(self, "kv", _gain("kv", self.kv))
-        M0 = self.model.reduced_mass_matrix(np.zeros(self.model.n_q))
-        KD = self.kv * np.diag(M0).copy()
+        D = np.diag(self.model.reduced_mass_matrix(np.zeros(self.model.n_q))).copy()
+        KD = self.kv * D
+        D.setflags(write=False)
         KD.setflags(write=False)
+        object.__setattr__(self, "metric", D)
         object.__setattr__(self, "K_D", KD)
 
     # -------------------------------------------------------------- command
@@ -535,27 +547,28 @@ class _Bounded(ComputedTorque):
     ) -> np.ndarray:
         r""":math:`\rho(q, \nu, \nu_c, \dot\nu_c) \ge |\Delta|` (:func:`uncertainty_bound`), (...,)."""
         Y = regressor(self.model, q, nu, nu_c, nu_c_dot)
-        return uncertainty_bound(Y, self.parameter_bound, self.disturbance_bound)
+        return uncertainty_bound(Y, self.parameter_bound, self.disturbance_bound, self.metric)
 
 
 @dataclass(frozen=True, eq=False)
 class RobustDampingWholeBody(_Bounded):
-    r"""Lyapunov redesign by nonlinear damping against the declared bound: :math:`w = \kappa\rho^2 s`.
+    r"""Lyapunov redesign by nonlinear damping against the declared bound: :math:`w = \kappa\rho^2 Ds`.
 
     Stability (uniform ultimate boundedness; Krstić, Kanellakopoulos and Kokotović 1995,
     Sec. 2.5, on Slotine and Li's structure). For every plant and disturbance within the
     declared bound (:math:`|\theta_j - \hat\theta_j| \le \delta_j`, :math:`|d| \le \bar d`, so
-    :math:`|\Delta| \le \rho`),
-    :math:`s^T\Delta - \kappa\rho^2|s|^2 \le \rho|s| - \kappa\rho^2|s|^2 \le 1/(4\kappa)`, so
+    :math:`|\Delta|_{D^{-1}} \le \rho`),
+    :math:`s^T\Delta - \kappa\rho^2|s|_D^2 \le \rho|s|_D - \kappa\rho^2|s|_D^2 \le 1/(4\kappa)`, so
 
     .. math::
         \dot W \le -s^TK_Ds + \frac{1}{4\kappa} \le -\alpha W + \frac{1}{4\kappa}, \qquad
         W(t) \le W(0)e^{-\alpha t} + \frac{1}{4\kappa\alpha}(1 - e^{-\alpha t}),
 
-    :math:`\alpha = 2\lambda_\min(K_D)/\bar\lambda`, :math:`\bar\lambda \ge \lambda_\max(\tilde M(q))`
-    along the motion (comparison lemma): :math:`|s|` is ultimately below
-    :math:`\sqrt{2W_\infty/\underline\lambda}`, proportional to :math:`1/\sqrt\kappa` (tested
-    along a mismatched, disturbed run). The task error follows through
+    :math:`\alpha = 2k_v/\bar\lambda` (:math:`\underline\lambda s^TDs \le s^T\tilde Ms \le
+    \bar\lambda s^TDs` along the motion; comparison lemma): :math:`|s|_D` is ultimately below
+    :math:`\sqrt{2W_\infty/\underline\lambda}`, proportional to :math:`1/\sqrt\kappa`. The rate
+    bound is tested pointwise along a mismatched run, :math:`\dot W` formed from the plant's own
+    dynamics. The task error follows through
     :math:`\dot e + \Lambda e = Js`.
 
     Parameters
@@ -579,28 +592,29 @@ class RobustDampingWholeBody(_Bounded):
         object.__setattr__(self, "kappa", _gain("kappa", self.kappa))
 
     def robust_term(self, q, nu, nu_c, nu_c_dot, s):  # type: ignore[no-untyped-def]
-        """:math:`\\kappa\\rho^2 s`."""
+        """:math:`\\kappa\\rho^2 Ds`."""
         rho = self.bound(q, nu, nu_c, nu_c_dot)
-        return self.kappa * (rho * rho)[..., None] * s
+        return self.kappa * (rho * rho)[..., None] * self.metric * s
 
 
 @dataclass(frozen=True, eq=False)
 class SlidingModeWholeBody(_Bounded):
-    r"""Sliding mode with a boundary layer: :math:`w = (\rho + \eta)\,s/\max(|s|, \varepsilon)`.
+    r"""Sliding mode with a boundary layer: :math:`w = (\rho + \eta)\,Ds/\max(|s|_D, \varepsilon)`.
 
     Stability (Slotine and Li 1991, Sec. 7.4 and 9.3, the vector form). Outside the layer
-    :math:`|s| > \varepsilon`, :math:`s^T(\Delta - w) \le \rho|s| - (\rho + \eta)|s| = -\eta|s|`,
-    so :math:`\dot W \le -s^TK_Ds - \eta|s| \le -\eta\sqrt{2W/\bar\lambda}`: :math:`\sqrt W`
-    falls at least at the rate :math:`\eta/\sqrt{2\bar\lambda}`, and :math:`s` reaches the
-    layer (:math:`|s| \le \sqrt{2W/\underline\lambda} \le \varepsilon`) no later than
+    :math:`|s|_D > \varepsilon`, :math:`s^T(\Delta - w) \le \rho|s|_D - (\rho + \eta)|s|_D =
+    -\eta|s|_D`, so :math:`\dot W \le -s^TK_Ds - \eta|s|_D \le -\eta\sqrt{2W/\bar\lambda}`:
+    :math:`\sqrt W` falls at least at the rate :math:`\eta/\sqrt{2\bar\lambda}`, and :math:`s`
+    reaches the layer (:math:`|s|_D \le \sqrt{2W/\underline\lambda} \le \varepsilon`) no later
+    than
 
     .. math::
         t_r = \sqrt{2\bar\lambda}\,\big(\sqrt{W(0)} - \varepsilon\sqrt{\underline\lambda/2}\big)/\eta,
 
-    (:math:`\underline\lambda, \bar\lambda` bounding the eigenvalues of :math:`\tilde M` along the
-    motion); afterwards :math:`W` can grow only inside the layer, so
-    :math:`|s| \le \varepsilon\sqrt{\bar\lambda/\underline\lambda}` for all later times (both
-    tested). Inside the layer the term is the linear :math:`(\rho + \eta)s/\varepsilon`: no
+    (:math:`\underline\lambda s^TDs \le s^T\tilde Ms \le \bar\lambda s^TDs` along the motion);
+    afterwards :math:`W` can grow only inside the layer, so
+    :math:`|s|_D \le \varepsilon\sqrt{\bar\lambda/\underline\lambda}` for all later times (both
+    tested). Inside the layer the term is the linear :math:`(\rho + \eta)Ds/\varepsilon`: no
     chattering of the ideal switching law, at the price of an error of order
     :math:`\varepsilon`; its residual chattering is measured as the torque's total variation.
 
@@ -611,7 +625,7 @@ class SlidingModeWholeBody(_Bounded):
     eta : float
         Reaching margin :math:`\eta` (N), > 0.
     epsilon : float
-        Boundary-layer width :math:`\varepsilon` (of :math:`|s|`, SI velocities), > 0.
+        Boundary-layer width :math:`\varepsilon` (of :math:`|s|_D`, square root of J), > 0.
     """
 
     eta: float = 1.0
@@ -625,10 +639,10 @@ class SlidingModeWholeBody(_Bounded):
         object.__setattr__(self, "epsilon", _gain("epsilon", self.epsilon))
 
     def robust_term(self, q, nu, nu_c, nu_c_dot, s):  # type: ignore[no-untyped-def]
-        """:math:`(\\rho + \\eta)\\,s/\\max(|s|, \\varepsilon)`."""
+        """:math:`(\\rho + \\eta)\\,Ds/\\max(|s|_D, \\varepsilon)`."""
         rho = self.bound(q, nu, nu_c, nu_c_dot)
-        norm = np.maximum(np.linalg.norm(s, axis=-1), self.epsilon)
-        return ((rho + self.eta) / norm)[..., None] * s
+        norm = np.maximum(np.sqrt(np.sum(self.metric * s * s, axis=-1)), self.epsilon)
+        return ((rho + self.eta) / norm)[..., None] * self.metric * s
 
     def reaching_time(self, W0: float, lam_min: float, lam_max: float) -> float:
         """:math:`t_r` of the class docstring (s) for :math:`W(0)` and the eigenvalue bounds."""
