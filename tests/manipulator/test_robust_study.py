@@ -29,7 +29,7 @@ def test_the_plant_carries_the_payload_the_scaled_links_and_the_friction():
 
 
 def _short(tmp_path: Path, extra: str = "") -> Path:
-    text = SCENARIO.read_text().replace("t_final = 6.0", "t_final = 0.02") + extra
+    text = SCENARIO.read_text().replace("t_final = 4.0", "t_final = 0.02") + extra
     path = tmp_path / "short.toml"
     path.write_text(text)
     return path

@@ -508,14 +508,18 @@ class ComputedTorque(TorqueController):
         """The robust term ``w`` (generalised forces); zero for the nominal law."""
         return np.zeros_like(s)
 
+    def _errors(self, t: float, q: Any, V: Any, ref: WholeBodySample) -> tuple[np.ndarray, ...]:
+        """``(q, nu, frames, nu_c, nu_c_dot, s)`` at one instant."""
+        q, nu = np.asarray(q, dtype=float), np.asarray(V, dtype=float)
+        f = self.model.frames(q)
+        nu_c, nu_c_dot = self.command(t, q, nu, ref, f)
+        return q, nu, f, nu_c, nu_c_dot, nu_c - nu
+
     def output(
         self, t: float, q: np.ndarray, V: np.ndarray, z: np.ndarray, ref: WholeBodySample
     ) -> TorqueOutput:
         """Torques; ``V_c`` is the whole-body command :math:`\\nu_c`."""
-        q, nu = np.asarray(q, dtype=float), np.asarray(V, dtype=float)
-        f = self.model.frames(q)
-        nu_c, nu_c_dot = self.command(t, q, nu, ref, f)
-        s = nu_c - nu
+        q, nu, f, nu_c, nu_c_dot, s = self._errors(t, q, V, ref)
         u = (
             self.nominal_torque(q, nu, nu_c, nu_c_dot, f)
             + self.K_D * s
@@ -711,9 +715,7 @@ class AdaptiveWholeBody(ComputedTorque):
         self, t: float, q: np.ndarray, V: np.ndarray, z: np.ndarray, ref: WholeBodySample
     ) -> TorqueOutput:
         """Torques, :math:`\\nu_c` and :math:`\\dot{\\hat\\theta}`."""
-        q, nu = np.asarray(q, dtype=float), np.asarray(V, dtype=float)
-        nu_c, nu_c_dot = self.command(t, q, nu, ref, self.model.frames(q))
-        s = nu_c - nu
+        q, nu, _, nu_c, nu_c_dot, s = self._errors(t, q, V, ref)
         Y = regressor(self.model, q, nu, nu_c, nu_c_dot)
         u = _mv(Y, np.asarray(z, dtype=float)) + self.K_D * s
         z_dot = self.adaptation_gains * np.einsum("...ij,...i->...j", Y, s)
@@ -808,10 +810,7 @@ class NeuralWholeBody(ComputedTorque):
         self, t: float, q: np.ndarray, V: np.ndarray, z: np.ndarray, ref: WholeBodySample
     ) -> TorqueOutput:
         """Torques, :math:`\\nu_c` and the weight rates."""
-        q, nu = np.asarray(q, dtype=float), np.asarray(V, dtype=float)
-        f = self.model.frames(q)
-        nu_c, nu_c_dot = self.command(t, q, nu, ref, f)
-        s = nu_c - nu
+        q, nu, f, nu_c, nu_c_dot, s = self._errors(t, q, V, ref)
         nn = self.model.n_nu
         W = np.asarray(z, dtype=float).reshape((*np.shape(z)[:-1], self.n_centres, nn))
         sig = self.features(q, nu, nu_c_dot)
