@@ -1,10 +1,11 @@
 r"""The uncertainty study of the whole-body laws: one scenario, every law, one table.
 
-``python -m nonholo.manipulator.robust_study scenarios/mm_robust.toml --out DIR [--quiet]``
+``python -m nonholo.manipulator.robust_study scenarios/mm_robust.toml --out DIR [--jobs N] [--quiet]``
 runs :data:`~nonholo.manipulator.robust.ROBUST_LAWS` (``computed_torque``, ``robust_damping``,
 ``sliding_mode``, ``adaptive``, ``neural``) on the scenario's plant *with* its uncertainty, each
 law holding the nominal model, and writes ``metrics.csv`` (one row per law), ``REPORT.md`` and
-``errors.png`` into ``DIR`` as a whole (:func:`nonholo.rundir.staged`).
+``errors.png`` into ``DIR`` as a whole (:func:`nonholo.rundir.staged`). ``--jobs N`` runs
+the laws in N worker processes.
 
 The scenario is a manipulator scenario (:mod:`nonholo.manipulator.scenario`; its
 ``[controller]`` must be ``"decentralized"``: its velocity-gain law steers the platform) plus
@@ -249,20 +250,41 @@ def load(path: str | Path) -> Study:
     return Study(sc, plant, laws, source, {"uncertainty": unc, "robust": rob})
 
 
-def run(study: Study, progress: Any = None) -> dict[str, Any]:
+def run(study: Study, progress: Any = None, jobs: int = 1) -> dict[str, Any]:
     """Simulate every law of ``study`` on its uncertain plant; results by law name.
 
-    ``progress(name)`` is called as each law's run begins.
+    ``progress(name)`` is called as each law's run begins (as each finishes with ``jobs > 1``:
+    that many worker processes, each loading the scenario file again).
     """
+    if jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = {name: pool.submit(_run_one, study.source, name) for name in study.laws}
+            out = {}
+            for name, fut in futures.items():
+                out[name] = fut.result()
+                if progress is not None:
+                    progress(name)
+            return out
+    out = {}
+    for name in study.laws:
+        if progress is not None:
+            progress(name)
+        out[name] = _simulate(study, name)
+    return out
+
+
+def _simulate(study: Study, name: str) -> Any:
     from nonholo.simulate import simulate
 
     sc = study.scenario
-    out = {}
-    for name, law in study.laws.items():
-        if progress is not None:
-            progress(name)
-        out[name] = simulate(study.plant, law, sc.reference, sc.q0, sc.V0, **sc.sim)
-    return out
+    return simulate(study.plant, study.laws[name], sc.reference, sc.q0, sc.V0, **sc.sim)
+
+
+def _run_one(source: str, name: str) -> Any:
+    """One law's run in a worker process."""
+    return _simulate(load(source), name)
 
 
 def metrics(res: Any) -> dict[str, float]:
@@ -351,9 +373,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     flags = {"-q", "--quiet"}
     rest = [a for a in args if a not in flags]
+    jobs = 1
+    if len(rest) == 5 and rest[3] == "--jobs":
+        try:
+            jobs = int(rest[4])
+        except ValueError:
+            jobs = 0
+        if jobs < 1:
+            print(f"robust_study: --jobs {rest[4]}: must be a whole number >= 1", file=sys.stderr)
+            return 2
+        rest = rest[:3]
     if len(rest) != 3 or rest[1] != "--out":
         print(
-            "usage: python -m nonholo.manipulator.robust_study SCENARIO.toml --out DIR [--quiet]",
+            "usage: python -m nonholo.manipulator.robust_study SCENARIO.toml --out DIR "
+            "[--jobs N] [--quiet]",
             file=sys.stderr,
         )
         return 2
@@ -366,7 +399,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         bar = Progress(len(study.laws), "robust study", unit="laws")
         try:
-            results = run(study, progress=bar.step)
+            results = run(study, progress=bar.step, jobs=jobs)
         except SimulationError as exc:
             bar.close(completed=False)
             print(f"robust_study: {path}: {exc}", file=sys.stderr)
