@@ -571,8 +571,8 @@ class RobustDampingWholeBody(_Bounded):
     :math:`\alpha = 2k_v/\bar\lambda` (:math:`\underline\lambda s^TDs \le s^T\tilde Ms \le
     \bar\lambda s^TDs` along the motion; comparison lemma): :math:`|s|_D` is ultimately below
     :math:`\sqrt{2W_\infty/\underline\lambda}`, proportional to :math:`1/\sqrt\kappa`. The rate
-    bound is tested pointwise along a mismatched run, :math:`\dot W` formed from the plant's own
-    dynamics. The task error follows through
+    bound is tested pointwise at random states of random admissible plants, :math:`\dot W`
+    formed from the plant's own dynamics. The task error follows through
     :math:`\dot e + \Lambda e = Js`.
 
     Parameters
@@ -617,8 +617,9 @@ class SlidingModeWholeBody(_Bounded):
 
     (:math:`\underline\lambda s^TDs \le s^T\tilde Ms \le \bar\lambda s^TDs` along the motion);
     afterwards :math:`W` can grow only inside the layer, so
-    :math:`|s|_D \le \varepsilon\sqrt{\bar\lambda/\underline\lambda}` for all later times (both
-    tested). Inside the layer the term is the linear :math:`(\rho + \eta)Ds/\varepsilon`: no
+    :math:`|s|_D \le \varepsilon\sqrt{\bar\lambda/\underline\lambda}` for all later times (the
+    reaching inequality is tested pointwise on admissible plants; the reaching time along a
+    run is not yet). Inside the layer the term is the linear :math:`(\rho + \eta)Ds/\varepsilon`: no
     chattering of the ideal switching law, at the price of an error of order
     :math:`\varepsilon`; its residual chattering is measured as the torque's total variation.
 
@@ -680,9 +681,10 @@ class AdaptiveWholeBody(ComputedTorque):
 
     so :math:`s \in L_2 \cap L_\infty`, :math:`\hat\theta` bounded, and :math:`s \to 0`
     (Barbalat's lemma; :math:`\dot s` bounded while the arm stays away from its singularities).
-    :math:`V` is non-increasing along every run (tested). If :math:`Y` along the motion is
-    persistently exciting, :math:`\int_t^{t+T_0}Y^TY \ge \beta I`, :math:`\hat\theta \to \theta`
-    (tested on a figure eight of the end effector with the platform driving). A disturbance
+    :math:`\dot V = -s^TK_Ds` is tested pointwise at random states and estimates of an
+    admissible plant. If :math:`Y` along the motion is persistently exciting,
+    :math:`\int_t^{t+T_0}Y^TY \ge \beta I`, :math:`\hat\theta \to \theta` (not yet shown: in
+    2-4 s runs of the shipped circle the estimates had not converged). A disturbance
     breaks :math:`\dot V \le 0` (no projection or leakage here: parameter drift is possible
     under disturbances; the robust laws cover that case).
 
@@ -754,7 +756,9 @@ class NeuralWholeBody(ComputedTorque):
     :math:`\hat W` are uniformly ultimately bounded. The weight bound along a run,
     :math:`\|\hat W\|_F \le \max(\|\hat W(0)\|_F, \sqrt{n_c}/\kappa_e)` (from
     :math:`\frac{d}{dt}\|\hat W\|_F^2 \le 2F|s|\|\hat W\|_F(\sqrt{n_c} - \kappa_e\|\hat W\|_F)`,
-    since :math:`|\sigma| \le \sqrt{n_c}`), holds for any plant and is tested.
+    since :math:`|\sigma| \le \sqrt{n_c}`), holds for any plant; the rate inequality is tested
+    at random states and weights.
+
 
     Parameters
     ----------
@@ -763,7 +767,9 @@ class NeuralWholeBody(ComputedTorque):
     n_centres : int
         Number of RBF centres, >= 1.
     width : float
-        :math:`h`, > 0 (in the scaled input).
+        :math:`h`, > 0 (in the scaled input; the default 1.5 keeps :math:`\sigma` of order 0.1-1
+        over the (2n + 4)-dimensional input cube, where a narrow width leaves every feature
+        near zero and the network idle).
     learning_rate : float
         :math:`F`, > 0.
     kappa_e : float
@@ -775,7 +781,7 @@ class NeuralWholeBody(ComputedTorque):
     """
 
     n_centres: int = 64
-    width: float = 0.6
+    width: float = 1.5
     learning_rate: float = 50.0
     kappa_e: float = 0.1
     velocity_scale: float = 1.0

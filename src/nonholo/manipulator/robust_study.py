@@ -22,7 +22,7 @@ two tables this module reads:
     ``relative`` [0.3], ``payload_mass`` [0], ``friction`` [0], ``coulomb`` [0]
     (:func:`~nonholo.manipulator.robust.declared_parameter_bound`), ``disturbance_bound`` [0],
     ``lam`` [5], ``kv`` [10], ``kappa`` [0.05], ``eta`` [1], ``epsilon`` [0.3],
-    ``adaptation_gain`` [1], ``learning_rate`` [50], ``n_centres`` [64].
+    ``adaptation_gain`` [1], ``learning_rate`` [50], ``n_centres`` [64], ``width`` [1.5].
 
 Metrics: ``ee_rms_error``, ``ee_rms_error_2nd_half``, ``ee_final_error``, ``ee_max_error`` (m),
 ``peak_wheel_torque``, ``peak_joint_torque`` (N m, commanded), ``rms_position_error`` (m, the
@@ -168,6 +168,7 @@ def load(path: str | Path) -> Study:
                 "epsilon",
                 "adaptation_gain",
                 "learning_rate",
+                "width",
                 "n_centres",
             },
         ),
@@ -224,6 +225,7 @@ def load(path: str | Path) -> Study:
             ("adaptation_gain", 1.0),
             ("learning_rate", 50.0),
             ("n_centres", 64.0),
+            ("width", 1.5),
         )
     }
     delta = R.declared_parameter_bound(
@@ -242,7 +244,11 @@ def load(path: str | Path) -> Study:
             ),
             "adaptive": R.AdaptiveWholeBody(model, **common, adaptation_gains=g["adaptation_gain"]),
             "neural": R.NeuralWholeBody(
-                model, **common, learning_rate=g["learning_rate"], n_centres=int(g["n_centres"])
+                model,
+                **common,
+                learning_rate=g["learning_rate"],
+                n_centres=int(g["n_centres"]),
+                width=g["width"],
             ),
         }
     except ValueError as exc:
