@@ -1,313 +1,444 @@
-r"""Compiled (numba) whole-body kinematics and dynamics, one robot per loop iteration.
+r"""Compiled forms of the whole-body kinematics and dynamics, on one robot's rows of the table.
 
 The same algorithms as :mod:`nonholo.manipulator.kinematics` and
 :mod:`nonholo.manipulator.dynamics` (forward kinematics along the chain, the recursive
-Newton–Euler algorithm, Walker and Orin's unit-acceleration columns for the mass matrix),
-written with explicit loops over 3-vectors: the numpy versions spend their time in per-call
-overhead on tiny arrays. ``tests/manipulator/test_mm_kernel.py`` holds the two paths to 1e-12.
+Newton–Euler algorithm of Luh, Walker and Paul, Walker and Orin's unit-acceleration columns for
+the mass matrix), written as :func:`~nonholo.kernels.kernel` functions ``f(W, j, rows...)`` of
+the simulation core (:mod:`nonholo.kernels.builder`): robot j's quantities are the column
+``W[:, j]``, and every intermediate (frames, link velocities, mass-matrix columns) lives in
+scratch rows the caller reserved, so nothing is allocated in the loop.
 
-numba is imported when the kernels are first asked for (:func:`kernels`); without it (or with
-``fast=False``) the model takes the numpy path.
+Row layouts (offsets from the first row of each block):
+
+* geometry ``g`` (:meth:`MobileManipulator.pack`): per joint k at ``g + G_STRIDE k`` the
+  joint placement ``origin_R`` (9, row-major), ``origin_p`` (3), ``axis`` (3), the link's
+  ``com`` (3), inertia (9, row-major) and mass; then at ``g + G_STRIDE n`` the tail: the tool
+  point, the mount ``R_BM`` (9) and ``p_BM`` (3), the platform's mass and yaw inertia, ``d``,
+  gravity and the wheel coefficients (``T_*``).
+* frames ``f`` (:func:`frames`, :func:`frames_rows` rows): the mount ``p_WM``, ``R_WM``, then per
+  joint the origin ``o``, axis ``z``, link rotation ``R`` (9), centre of mass ``c`` and world
+  inertia ``I`` (9), then the end-effector point ``p_E``.
+* the number of joints ``n`` and matrix sizes ``m`` are literal ints of the generated source.
+
+``tests/manipulator/test_mm_compiled_forms.py`` holds every form to its numpy twin (1e-12).
+
+References
+----------
+.. [1] J. Y. S. Luh, M. W. Walker and R. P. C. Paul, "On-line computational scheme for
+   mechanical manipulators", ASME J. Dyn. Syst. Meas. Control 102, 1980.
+.. [2] M. W. Walker and D. E. Orin, "Efficient dynamic computer simulation of robotic
+   mechanisms", ASME J. Dyn. Syst. Meas. Control 104, 1982.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
 
-import numpy as np
+from nonholo.kernels.jit import kernel
+from nonholo.kernels.mathlib import sincos
 
-__all__ = ["available", "kernels"]
+__all__ = [
+    "add",
+    "copy",
+    "frames",
+    "frames_rows",
+    "generalised_input",
+    "kinematics",
+    "matvec",
+    "reduced",
+    "reduced_rows",
+    "rnea",
+    "solve",
+    "subtract",
+    "task",
+    "torques_for",
+]
 
-_COMPILED: dict[str, Any] | None = None
-_AVAILABLE: bool | None = None
+# geometry rows of one joint, and of the tail after the joints
+G_OR, G_OP, G_AX, G_COM, G_IN, G_MASS = 0, 9, 12, 15, 18, 27
+G_STRIDE = 28
+T_TOOL, T_RBM, T_PBM, T_MB, T_IB, T_D, T_GRAV = 0, 3, 12, 15, 16, 17, 18
+T_INV_RHO, T_R_RHO, T_HALF, T_INV_R, T_KF, T_KR2, T_C, T_WC, T_RHO, T_R = range(19, 29)
+T_ROWS = 29
+# frames rows: the mount's point and rotation, then per joint, then the end effector
+F_PM, F_RM = 0, 3
+F_HEAD = 12
+F_O, F_Z, F_R, F_C, F_I = 0, 3, 6, 15, 18
+F_STRIDE = 27
 
 
-def available() -> bool:
-    """True if numba can be imported (checked once)."""
-    global _AVAILABLE
-    if _AVAILABLE is None:
-        try:
-            import numba  # noqa: F401
-        except ImportError:
-            _AVAILABLE = False
-        else:
-            _AVAILABLE = True
-    return _AVAILABLE
+def geometry_rows(n: int) -> int:
+    """Rows of a packed geometry of ``n`` joints."""
+    return G_STRIDE * n + T_ROWS
 
 
-def _frames_one(q, oR, op, ax, coms, inert, tool, RBM, pBM, o, z, R, c, I, pE, pM):  # noqa: E741
-    n = ax.shape[0]
-    th = q[2]
-    ct, st = math.cos(th), math.sin(th)
-    Rp = np.empty((3, 3))
-    # R_WB R_BM
-    for i in range(3):
-        Rp[0, i] = ct * RBM[0, i] - st * RBM[1, i]
-        Rp[1, i] = st * RBM[0, i] + ct * RBM[1, i]
-        Rp[2, i] = RBM[2, i]
-    pp = np.empty(3)
-    pp[0] = q[0] + ct * pBM[0] - st * pBM[1]
-    pp[1] = q[1] + st * pBM[0] + ct * pBM[1]
-    pp[2] = pBM[2]
-    for k in range(3):
-        pM[k] = pp[k]
-    RJ = np.empty((3, 3))
-    Rot = np.empty((3, 3))
-    for j in range(n):
+def frames_rows(n: int) -> int:
+    """Scratch rows :func:`frames` writes for ``n`` joints."""
+    return F_HEAD + F_STRIDE * n + 3
+
+
+def reduced_rows(n: int) -> int:
+    """Scratch rows :func:`reduced` needs for ``n`` joints (link motion, S columns, M S)."""
+    nq, nn = n + 3, n + 2
+    return 9 * n + 4 * nq + nq * nn
+
+
+@kernel
+def frames(W, j, q, g, n, f):
+    """World frames of the chain at ``q`` (``kinematics.frames``): rows at ``f``."""
+    ct, st = sincos(W[q + 2, j])
+    t = g + G_STRIDE * n
+    for i in range(3):  # R_WM = Rz(theta) R_BM
+        a0, a1, a2 = W[t + T_RBM + i, j], W[t + T_RBM + 3 + i, j], W[t + T_RBM + 6 + i, j]
+        W[f + F_RM + i, j] = ct * a0 - st * a1
+        W[f + F_RM + 3 + i, j] = st * a0 + ct * a1
+        W[f + F_RM + 6 + i, j] = a2
+    px, py = W[t + T_PBM, j], W[t + T_PBM + 1, j]
+    W[f + F_PM, j] = W[q, j] + ct * px - st * py
+    W[f + F_PM + 1, j] = W[q + 1, j] + st * px + ct * py
+    W[f + F_PM + 2, j] = W[t + T_PBM + 2, j]
+    Rp, pp = f + F_RM, f + F_PM
+    for k in range(n):
+        jg = g + G_STRIDE * k
+        jf = f + F_HEAD + F_STRIDE * k
+        R = jf + F_R
         for a in range(3):
-            for b in range(3):
-                s = 0.0
-                for k in range(3):
-                    s += Rp[a, k] * oR[j, k, b]
-                RJ[a, b] = s
+            # RJ = R_parent origin_R (into R's rows), o = p_parent + R_parent origin_p
+            r0, r1, r2 = W[Rp + 3 * a, j], W[Rp + 3 * a + 1, j], W[Rp + 3 * a + 2, j]
+            for c in range(3):
+                W[R + 3 * a + c, j] = (
+                    r0 * W[jg + G_OR + c, j] + r1 * W[jg + G_OR + 3 + c, j]
+                    + r2 * W[jg + G_OR + 6 + c, j]
+                )  # fmt: skip
+            W[jf + F_O + a, j] = W[pp + a, j] + (
+                r0 * W[jg + G_OP, j] + r1 * W[jg + G_OP + 1, j] + r2 * W[jg + G_OP + 2, j]
+            )
+        kx, ky, kz = W[jg + G_AX, j], W[jg + G_AX + 1, j], W[jg + G_AX + 2, j]
         for a in range(3):
-            s = pp[a]
-            for k in range(3):
-                s += Rp[a, k] * op[j, k]
-            o[j, a] = s
-        for a in range(3):
-            s = 0.0
-            for k in range(3):
-                s += RJ[a, k] * ax[j, k]
-            z[j, a] = s
-        # Rodrigues rotation about the joint axis
-        cq, sq = math.cos(q[3 + j]), math.sin(q[3 + j])
-        kx, ky, kz = ax[j, 0], ax[j, 1], ax[j, 2]
+            W[jf + F_Z + a, j] = (
+                W[R + 3 * a, j] * kx + W[R + 3 * a + 1, j] * ky + W[R + 3 * a + 2, j] * kz
+            )
+        # Rodrigues rotation about the joint axis; R = RJ Rot, row by row in place
+        cq, sq = sincos(W[q + 3 + k, j])
         v = 1.0 - cq
-        Rot[0, 0] = cq + v * kx * kx
-        Rot[0, 1] = v * kx * ky - sq * kz
-        Rot[0, 2] = v * kx * kz + sq * ky
-        Rot[1, 0] = v * ky * kx + sq * kz
-        Rot[1, 1] = cq + v * ky * ky
-        Rot[1, 2] = v * ky * kz - sq * kx
-        Rot[2, 0] = v * kz * kx - sq * ky
-        Rot[2, 1] = v * kz * ky + sq * kx
-        Rot[2, 2] = cq + v * kz * kz
+        o00, o01, o02 = cq + v * kx * kx, v * kx * ky - sq * kz, v * kx * kz + sq * ky
+        o10, o11, o12 = v * ky * kx + sq * kz, cq + v * ky * ky, v * ky * kz - sq * kx
+        o20, o21, o22 = v * kz * kx - sq * ky, v * kz * ky + sq * kx, cq + v * kz * kz
         for a in range(3):
-            for b in range(3):
+            r0, r1, r2 = W[R + 3 * a, j], W[R + 3 * a + 1, j], W[R + 3 * a + 2, j]
+            W[R + 3 * a, j] = r0 * o00 + r1 * o10 + r2 * o20
+            W[R + 3 * a + 1, j] = r0 * o01 + r1 * o11 + r2 * o21
+            W[R + 3 * a + 2, j] = r0 * o02 + r1 * o12 + r2 * o22
+        for a in range(3):
+            W[jf + F_C + a, j] = W[jf + F_O + a, j] + (
+                W[R + 3 * a, j] * W[jg + G_COM, j] + W[R + 3 * a + 1, j] * W[jg + G_COM + 1, j]
+                + W[R + 3 * a + 2, j] * W[jg + G_COM + 2, j]
+            )  # fmt: skip
+        for a in range(3):  # I_W = R I R^T
+            for c in range(3):
                 s = 0.0
-                for k in range(3):
-                    s += RJ[a, k] * Rot[k, b]
-                R[j, a, b] = s
-        for a in range(3):
-            s = o[j, a]
-            for k in range(3):
-                s += R[j, a, k] * coms[j, k]
-            c[j, a] = s
-        # I_W = R I R^T
-        for a in range(3):
-            for b in range(3):
-                s = 0.0
-                for k in range(3):
-                    for m in range(3):
-                        s += R[j, a, k] * inert[j, k, m] * R[j, b, m]
-                I[j, a, b] = s
-        for a in range(3):
-            pp[a] = o[j, a]
-            for b in range(3):
-                Rp[a, b] = R[j, a, b]
+                for u in range(3):
+                    for w in range(3):
+                        s += W[R + 3 * a + u, j] * W[jg + G_IN + 3 * u + w, j] * W[R + 3 * c + w, j]
+                W[jf + F_I + 3 * a + c, j] = s
+        Rp, pp = R, jf + F_O
+    pe = f + F_HEAD + F_STRIDE * n
     for a in range(3):
-        s = pp[a]
-        for k in range(3):
-            s += Rp[a, k] * tool[k]
-        pE[a] = s
+        W[pe + a, j] = W[pp + a, j] + (
+            W[Rp + 3 * a, j] * W[t + T_TOOL, j] + W[Rp + 3 * a + 1, j] * W[t + T_TOOL + 1, j]
+            + W[Rp + 3 * a + 2, j] * W[t + T_TOOL + 2, j]
+        )  # fmt: skip
 
 
+@kernel
 def _cross(a0, a1, a2, b0, b1, b2):
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
-def _rnea_one(q, o, z, c, I, masses, mB, IB, qd, qdd, g, out):  # noqa: E741
-    n = z.shape[0]
-    w = np.zeros((n, 3))
-    al = np.zeros((n, 3))
-    acc = np.zeros((n, 3))
-    wp0, wp1, wp2 = 0.0, 0.0, qd[2]
-    ap0, ap1, ap2 = 0.0, 0.0, qdd[2]
-    lp0, lp1, lp2 = qdd[0], qdd[1], g
-    op0, op1, op2 = q[0], q[1], 0.0
-    for j in range(n):
-        r0, r1, r2 = o[j, 0] - op0, o[j, 1] - op1, o[j, 2] - op2
+@kernel
+def rnea(W, j, q, f, g, n, qd, qdd, gscale, s, out):
+    r"""``M(q) qdd + C(q, qd) qd + gscale g(q)`` (3 + n rows at ``out``): ``dynamics.inverse_dynamics``.
+
+    Outward pass of angular velocity, angular acceleration and joint-origin acceleration
+    (kept in the 9 n scratch rows at ``s``), inward pass of link forces and moments; gravity is
+    an upward acceleration ``gscale * g`` of the root.
+    """
+    t = g + G_STRIDE * n
+    wp0, wp1, wp2 = 0.0, 0.0, W[qd + 2, j]
+    ap0, ap1, ap2 = 0.0, 0.0, W[qdd + 2, j]
+    lp0, lp1, lp2 = W[qdd, j], W[qdd + 1, j], gscale * W[t + T_GRAV, j]
+    op0, op1, op2 = W[q, j], W[q + 1, j], 0.0
+    for k in range(n):
+        jf = f + F_HEAD + F_STRIDE * k
+        o0, o1, o2 = W[jf + F_O, j], W[jf + F_O + 1, j], W[jf + F_O + 2, j]
+        r0, r1, r2 = o0 - op0, o1 - op1, o2 - op2
         x0, x1, x2 = _cross(ap0, ap1, ap2, r0, r1, r2)
         y0, y1, y2 = _cross(wp0, wp1, wp2, r0, r1, r2)
         y0, y1, y2 = _cross(wp0, wp1, wp2, y0, y1, y2)
         lp0, lp1, lp2 = lp0 + x0 + y0, lp1 + x1 + y1, lp2 + x2 + y2
-        qj, qjj = qd[3 + j], qdd[3 + j]
-        wz0, wz1, wz2 = z[j, 0] * qj, z[j, 1] * qj, z[j, 2] * qj
+        qj, qjj = W[qd + 3 + k, j], W[qdd + 3 + k, j]
+        z0, z1, z2 = W[jf + F_Z, j], W[jf + F_Z + 1, j], W[jf + F_Z + 2, j]
+        wz0, wz1, wz2 = z0 * qj, z1 * qj, z2 * qj
         x0, x1, x2 = _cross(wp0, wp1, wp2, wz0, wz1, wz2)
-        ap0, ap1, ap2 = ap0 + z[j, 0] * qjj + x0, ap1 + z[j, 1] * qjj + x1, ap2 + z[j, 2] * qjj + x2
+        ap0, ap1, ap2 = ap0 + z0 * qjj + x0, ap1 + z1 * qjj + x1, ap2 + z2 * qjj + x2
         wp0, wp1, wp2 = wp0 + wz0, wp1 + wz1, wp2 + wz2
-        w[j, 0], w[j, 1], w[j, 2] = wp0, wp1, wp2
-        al[j, 0], al[j, 1], al[j, 2] = ap0, ap1, ap2
-        acc[j, 0], acc[j, 1], acc[j, 2] = lp0, lp1, lp2
-        op0, op1, op2 = o[j, 0], o[j, 1], o[j, 2]
+        sk = s + 9 * k
+        W[sk, j], W[sk + 1, j], W[sk + 2, j] = wp0, wp1, wp2
+        W[sk + 3, j], W[sk + 4, j], W[sk + 5, j] = ap0, ap1, ap2
+        W[sk + 6, j], W[sk + 7, j], W[sk + 8, j] = lp0, lp1, lp2
+        op0, op1, op2 = o0, o1, o2
     f0, f1, f2 = 0.0, 0.0, 0.0
     n0, n1, n2 = 0.0, 0.0, 0.0
-    for j in range(n - 1, -1, -1):
-        rc0, rc1, rc2 = c[j, 0] - o[j, 0], c[j, 1] - o[j, 1], c[j, 2] - o[j, 2]
-        w0, w1, w2 = w[j, 0], w[j, 1], w[j, 2]
-        a0, a1, a2 = al[j, 0], al[j, 1], al[j, 2]
+    for k in range(n - 1, -1, -1):
+        jf = f + F_HEAD + F_STRIDE * k
+        sk = s + 9 * k
+        o0, o1, o2 = W[jf + F_O, j], W[jf + F_O + 1, j], W[jf + F_O + 2, j]
+        rc0, rc1, rc2 = W[jf + F_C, j] - o0, W[jf + F_C + 1, j] - o1, W[jf + F_C + 2, j] - o2
+        w0, w1, w2 = W[sk, j], W[sk + 1, j], W[sk + 2, j]
+        a0, a1, a2 = W[sk + 3, j], W[sk + 4, j], W[sk + 5, j]
         x0, x1, x2 = _cross(a0, a1, a2, rc0, rc1, rc2)
         y0, y1, y2 = _cross(w0, w1, w2, rc0, rc1, rc2)
         y0, y1, y2 = _cross(w0, w1, w2, y0, y1, y2)
-        m = masses[j]
-        F0 = m * (acc[j, 0] + x0 + y0)
-        F1 = m * (acc[j, 1] + x1 + y1)
-        F2 = m * (acc[j, 2] + x2 + y2)
-        Iw0 = I[j, 0, 0] * w0 + I[j, 0, 1] * w1 + I[j, 0, 2] * w2
-        Iw1 = I[j, 1, 0] * w0 + I[j, 1, 1] * w1 + I[j, 1, 2] * w2
-        Iw2 = I[j, 2, 0] * w0 + I[j, 2, 1] * w1 + I[j, 2, 2] * w2
+        m = W[g + G_STRIDE * k + G_MASS, j]
+        F0 = m * (W[sk + 6, j] + x0 + y0)
+        F1 = m * (W[sk + 7, j] + x1 + y1)
+        F2 = m * (W[sk + 8, j] + x2 + y2)
+        I = jf + F_I  # noqa: E741
+        Iw0 = W[I, j] * w0 + W[I + 1, j] * w1 + W[I + 2, j] * w2
+        Iw1 = W[I + 3, j] * w0 + W[I + 4, j] * w1 + W[I + 5, j] * w2
+        Iw2 = W[I + 6, j] * w0 + W[I + 7, j] * w1 + W[I + 8, j] * w2
         g0, g1, g2 = _cross(w0, w1, w2, Iw0, Iw1, Iw2)
-        N0 = I[j, 0, 0] * a0 + I[j, 0, 1] * a1 + I[j, 0, 2] * a2 + g0
-        N1 = I[j, 1, 0] * a0 + I[j, 1, 1] * a1 + I[j, 1, 2] * a2 + g1
-        N2 = I[j, 2, 0] * a0 + I[j, 2, 1] * a1 + I[j, 2, 2] * a2 + g2
+        N0 = W[I, j] * a0 + W[I + 1, j] * a1 + W[I + 2, j] * a2 + g0
+        N1 = W[I + 3, j] * a0 + W[I + 4, j] * a1 + W[I + 5, j] * a2 + g1
+        N2 = W[I + 6, j] * a0 + W[I + 7, j] * a1 + W[I + 8, j] * a2 + g2
         h0, h1, h2 = _cross(rc0, rc1, rc2, F0, F1, F2)
-        if j < n - 1:
-            d0, d1, d2 = o[j + 1, 0] - o[j, 0], o[j + 1, 1] - o[j, 1], o[j + 1, 2] - o[j, 2]
+        if k < n - 1:
+            nf = f + F_HEAD + F_STRIDE * (k + 1)
+            d0, d1, d2 = W[nf + F_O, j] - o0, W[nf + F_O + 1, j] - o1, W[nf + F_O + 2, j] - o2
             k0, k1, k2 = _cross(d0, d1, d2, f0, f1, f2)
             n0, n1, n2 = N0 + h0 + n0 + k0, N1 + h1 + n1 + k1, N2 + h2 + n2 + k2
             f0, f1, f2 = F0 + f0, F1 + f1, F2 + f2
         else:
             n0, n1, n2 = N0 + h0, N1 + h1, N2 + h2
             f0, f1, f2 = F0, F1, F2
-        out[3 + j] = z[j, 0] * n0 + z[j, 1] * n1 + z[j, 2] * n2
-    d0, d1, d2 = o[0, 0] - q[0], o[0, 1] - q[1], o[0, 2]
+        W[out + 3 + k, j] = (
+            W[jf + F_Z, j] * n0 + W[jf + F_Z + 1, j] * n1 + W[jf + F_Z + 2, j] * n2
+        )
+    j0 = f + F_HEAD
+    d0, d1, d2 = W[j0 + F_O, j] - W[q, j], W[j0 + F_O + 1, j] - W[q + 1, j], W[j0 + F_O + 2, j]
     k0, k1, k2 = _cross(d0, d1, d2, f0, f1, f2)
-    out[0] = mB * qdd[0] + f0
-    out[1] = mB * qdd[1] + f1
-    out[2] = IB * qdd[2] + n2 + k2
+    W[out, j] = W[t + T_MB, j] * W[qdd, j] + f0
+    W[out + 1, j] = W[t + T_MB, j] * W[qdd + 1, j] + f1
+    W[out + 2, j] = W[t + T_IB, j] * W[qdd + 2, j] + n2 + k2
 
 
-def _reduced(q, nu, geom, mB, IB, d, grav, M_out, b_out):
-    """Reduced mass matrix and bias (without friction) of every robot."""
-    oR, op, ax, coms, inert, tool, RBM, pBM, masses = geom
-    N = q.shape[0]
-    n = ax.shape[0]
-    nq = n + 3
+@kernel
+def reduced(W, j, q, nu, g, n, f, s, M, h):
+    r"""``M_tilde`` (row-major at ``M``) and ``b_tilde`` (at ``h``) at ``(q, nu)``: ``reduced_dynamics``.
+
+    Needs :func:`frames` at ``f`` and :func:`reduced_rows` scratch rows at ``s``. The bias is
+    :math:`\tilde S^T(M\dot{\tilde S}\nu + C\dot q + g) + \tilde F` with the platform's viscous
+    and smoothed Coulomb wheel friction (Eq. (8)); column k of :math:`\tilde M` is
+    :math:`\tilde S^T M\tilde S e_k` by a Newton–Euler pass at zero velocity and gravity.
+    """
+    nq, nn = n + 3, n + 2
+    t = g + G_STRIDE * n
+    qd = s + 9 * n
+    qdd = qd + nq
+    col = qdd + nq
+    hq = col + nq
+    MS = hq + nq  # (nq, nn) row-major
+    d = W[t + T_D, j]
+    ct, st = sincos(W[q + 2, j])
+    v, w = W[nu, j], W[nu + 1, j]
+    W[qd, j], W[qd + 1, j], W[qd + 2, j] = v * ct - d * w * st, v * st + d * w * ct, w  # S nu
+    W[qdd, j] = -st * w * v - d * ct * w * w  # S_dot nu
+    W[qdd + 1, j] = ct * w * v - d * st * w * w
+    W[qdd + 2, j] = 0.0
+    for k in range(n):
+        W[qd + 3 + k, j] = W[nu + 2 + k, j]
+        W[qdd + 3 + k, j] = 0.0
+    rnea(W, j, q, f, g, n, qd, qdd, 1.0, s, hq)
+    for i in range(nq):
+        W[qd + i, j] = 0.0
+    for c in range(nn):
+        for i in range(nq):
+            W[col + i, j] = 0.0
+        if c == 0:
+            W[col, j], W[col + 1, j] = ct, st
+        elif c == 1:
+            W[col, j], W[col + 1, j], W[col + 2, j] = -d * st, d * ct, 1.0
+        else:
+            W[col + c + 1, j] = 1.0
+        rnea(W, j, q, f, g, n, qd, col, 0.0, s, qdd)  # qdd's rows reused as the column's output
+        for i in range(nq):
+            W[MS + i * nn + c, j] = W[qdd + i, j]
+    # S^T (.)
+    W[h, j] = ct * W[hq, j] + st * W[hq + 1, j]
+    W[h + 1, j] = -d * st * W[hq, j] + d * ct * W[hq + 1, j] + W[hq + 2, j]
+    for k in range(n):
+        W[h + 2 + k, j] = W[hq + 3 + k, j]
+    for c in range(nn):
+        W[M + c, j] = ct * W[MS + c, j] + st * W[MS + nn + c, j]
+        W[M + nn + c, j] = (
+            -d * st * W[MS + c, j] + d * ct * W[MS + nn + c, j] + W[MS + 2 * nn + c, j]
+        )
+        for k in range(n):
+            W[M + (2 + k) * nn + c, j] = W[MS + (3 + k) * nn + c, j]
+    # wheel friction, Bbar tau_f(Bbar^T V) (Platform.reduced_friction)
+    rho, R = W[t + T_RHO, j], W[t + T_R, j]
+    b1 = W[t + T_KF, j] * v
+    b2 = W[t + T_KR2, j] * w
+    c, wc = W[t + T_C, j], W[t + T_WC, j]
+    if c != 0.0:
+        c1 = c * math.tanh(((v + R * w) / rho) / wc)
+        c2 = c * math.tanh(((v - R * w) / rho) / wc)
+        b1 += (c1 + c2) / rho
+        b2 += R * (c1 - c2) / rho
+    W[h, j] += b1
+    W[h + 1, j] += b2
+
+
+@kernel
+def task(W, j, q, nu, g, n, f, p, J, drift):
+    """End-effector point, whole-body Jacobian ``J = J_q S`` (row-major) and drift ``Jdot nu``.
+
+    Needs :func:`frames` at ``f``; the twin of ``MobileManipulator.task_terms``.
+    """
     nn = n + 2
-    o = np.empty((n, 3))
-    z = np.empty((n, 3))
-    R = np.empty((n, 3, 3))
-    c = np.empty((n, 3))
-    I = np.empty((n, 3, 3))  # noqa: E741
-    pE = np.empty(3)
-    pM = np.empty(3)
-    qd = np.zeros(nq)
-    qdd = np.zeros(nq)
-    zero = np.zeros(nq)
-    col = np.zeros(nq)
-    h = np.empty(nq)
-    MS = np.empty((nq, nn))
-    for r in range(N):
-        _frames_one(q[r], oR, op, ax, coms, inert, tool, RBM, pBM, o, z, R, c, I, pE, pM)
-        ct, st = math.cos(q[r, 2]), math.sin(q[r, 2])
-        v, w = nu[r, 0], nu[r, 1]
-        # q_dot = S nu, q_ddot = S_dot nu
-        qd[0] = v * ct - d * w * st
-        qd[1] = v * st + d * w * ct
-        qd[2] = w
-        qdd[0] = -st * w * v - d * ct * w * w
-        qdd[1] = ct * w * v - d * st * w * w
-        qdd[2] = 0.0
-        for j in range(n):
-            qd[3 + j] = nu[r, 2 + j]
-            qdd[3 + j] = 0.0
-        _rnea_one(q[r], o, z, c, I, masses, mB, IB, qd, qdd, grav, h)
-        # columns M S e_k by unit accelerations along the columns of S
-        for k in range(nn):
-            for i in range(nq):
-                col[i] = 0.0
-            if k == 0:
-                col[0], col[1] = ct, st
-            elif k == 1:
-                col[0], col[1], col[2] = -d * st, d * ct, 1.0
-            else:
-                col[k + 1] = 1.0
-            _rnea_one(q[r], o, z, c, I, masses, mB, IB, zero, col, 0.0, MS[:, k])
-        # S^T (.)
-        for k in range(nn):
-            b_out[r, k] = 0.0
-        b_out[r, 0] = ct * h[0] + st * h[1]
-        b_out[r, 1] = -d * st * h[0] + d * ct * h[1] + h[2]
-        for j in range(n):
-            b_out[r, 2 + j] = h[3 + j]
-        for k in range(nn):
-            M_out[r, 0, k] = ct * MS[0, k] + st * MS[1, k]
-            M_out[r, 1, k] = -d * st * MS[0, k] + d * ct * MS[1, k] + MS[2, k]
-            for j in range(n):
-                M_out[r, 2 + j, k] = MS[3 + j, k]
-
-
-def _task(q, nu, geom, d, p_out, J_out, drift_out):
-    """End-effector point, whole-body Jacobian J = J_q S and drift J_dot nu of every robot."""
-    oR, op, ax, coms, inert, tool, RBM, pBM, _masses = geom
-    N = q.shape[0]
-    n = ax.shape[0]
-    o = np.empty((n, 3))
-    z = np.empty((n, 3))
-    R = np.empty((n, 3, 3))
-    c = np.empty((n, 3))
-    I = np.empty((n, 3, 3))  # noqa: E741
-    pE = np.empty(3)
-    pM = np.empty(3)
-    for r in range(N):
-        _frames_one(q[r], oR, op, ax, coms, inert, tool, RBM, pBM, o, z, R, c, I, pE, pM)
-        ct, st = math.cos(q[r, 2]), math.sin(q[r, 2])
-        v, w = nu[r, 0], nu[r, 1]
-        for a in range(3):
-            p_out[r, a] = pE[a]
-        ex, ey = pE[0] - q[r, 0], pE[1] - q[r, 1]
-        # base columns: d p/d(x, y) = e_x, e_y; d p/d theta = e_z x (p - o_B) = (-ey, ex, 0)
-        J_out[r, 0, 0] = ct
-        J_out[r, 1, 0] = st
-        J_out[r, 2, 0] = 0.0
-        J_out[r, 0, 1] = -d * st - ey
-        J_out[r, 1, 1] = d * ct + ex
-        J_out[r, 2, 1] = 0.0
-        for j in range(n):
-            r0, r1, r2 = pE[0] - o[j, 0], pE[1] - o[j, 1], pE[2] - o[j, 2]
-            c0, c1, c2 = _cross(z[j, 0], z[j, 1], z[j, 2], r0, r1, r2)
-            J_out[r, 0, 2 + j], J_out[r, 1, 2 + j], J_out[r, 2, 2 + j] = c0, c1, c2
-        # drift: outward velocities and accelerations with q_ddot = S_dot nu
-        wp0, wp1, wp2 = 0.0, 0.0, w
-        ap0, ap1, ap2 = 0.0, 0.0, 0.0
-        lp0 = -st * w * v - d * ct * w * w
-        lp1 = ct * w * v - d * st * w * w
-        lp2 = 0.0
-        op0, op1, op2 = q[r, 0], q[r, 1], 0.0
-        for j in range(n):
-            r0, r1, r2 = o[j, 0] - op0, o[j, 1] - op1, o[j, 2] - op2
-            x0, x1, x2 = _cross(ap0, ap1, ap2, r0, r1, r2)
-            y0, y1, y2 = _cross(wp0, wp1, wp2, r0, r1, r2)
-            y0, y1, y2 = _cross(wp0, wp1, wp2, y0, y1, y2)
-            lp0, lp1, lp2 = lp0 + x0 + y0, lp1 + x1 + y1, lp2 + x2 + y2
-            qj = nu[r, 2 + j]
-            wz0, wz1, wz2 = z[j, 0] * qj, z[j, 1] * qj, z[j, 2] * qj
-            x0, x1, x2 = _cross(wp0, wp1, wp2, wz0, wz1, wz2)
-            ap0, ap1, ap2 = ap0 + x0, ap1 + x1, ap2 + x2
-            wp0, wp1, wp2 = wp0 + wz0, wp1 + wz1, wp2 + wz2
-            op0, op1, op2 = o[j, 0], o[j, 1], o[j, 2]
-        r0, r1, r2 = pE[0] - op0, pE[1] - op1, pE[2] - op2
+    t = g + G_STRIDE * n
+    d = W[t + T_D, j]
+    ct, st = sincos(W[q + 2, j])
+    v, w = W[nu, j], W[nu + 1, j]
+    pe = f + F_HEAD + F_STRIDE * n
+    pE0, pE1, pE2 = W[pe, j], W[pe + 1, j], W[pe + 2, j]
+    W[p, j], W[p + 1, j], W[p + 2, j] = pE0, pE1, pE2
+    ex, ey = pE0 - W[q, j], pE1 - W[q + 1, j]
+    # base columns: d p/d(x, y) = e_x, e_y; d p/d theta = e_z x (p - o_B)
+    W[J, j], W[J + nn, j], W[J + 2 * nn, j] = ct, st, 0.0
+    W[J + 1, j], W[J + nn + 1, j], W[J + 2 * nn + 1, j] = -d * st - ey, d * ct + ex, 0.0
+    for k in range(n):
+        jf = f + F_HEAD + F_STRIDE * k
+        c0, c1, c2 = _cross(
+            W[jf + F_Z, j], W[jf + F_Z + 1, j], W[jf + F_Z + 2, j],
+            pE0 - W[jf + F_O, j], pE1 - W[jf + F_O + 1, j], pE2 - W[jf + F_O + 2, j],
+        )  # fmt: skip
+        W[J + 2 + k, j], W[J + nn + 2 + k, j], W[J + 2 * nn + 2 + k, j] = c0, c1, c2
+    # drift: outward velocities and accelerations with q_ddot = S_dot nu
+    wp0, wp1, wp2 = 0.0, 0.0, w
+    ap0, ap1, ap2 = 0.0, 0.0, 0.0
+    lp0 = -st * w * v - d * ct * w * w
+    lp1 = ct * w * v - d * st * w * w
+    lp2 = 0.0
+    op0, op1, op2 = W[q, j], W[q + 1, j], 0.0
+    for k in range(n):
+        jf = f + F_HEAD + F_STRIDE * k
+        o0, o1, o2 = W[jf + F_O, j], W[jf + F_O + 1, j], W[jf + F_O + 2, j]
+        r0, r1, r2 = o0 - op0, o1 - op1, o2 - op2
         x0, x1, x2 = _cross(ap0, ap1, ap2, r0, r1, r2)
         y0, y1, y2 = _cross(wp0, wp1, wp2, r0, r1, r2)
         y0, y1, y2 = _cross(wp0, wp1, wp2, y0, y1, y2)
-        drift_out[r, 0] = lp0 + x0 + y0
-        drift_out[r, 1] = lp1 + x1 + y1
-        drift_out[r, 2] = lp2 + x2 + y2
+        lp0, lp1, lp2 = lp0 + x0 + y0, lp1 + x1 + y1, lp2 + x2 + y2
+        qj = W[nu + 2 + k, j]
+        wz0, wz1, wz2 = W[jf + F_Z, j] * qj, W[jf + F_Z + 1, j] * qj, W[jf + F_Z + 2, j] * qj
+        x0, x1, x2 = _cross(wp0, wp1, wp2, wz0, wz1, wz2)
+        ap0, ap1, ap2 = ap0 + x0, ap1 + x1, ap2 + x2
+        wp0, wp1, wp2 = wp0 + wz0, wp1 + wz1, wp2 + wz2
+        op0, op1, op2 = o0, o1, o2
+    r0, r1, r2 = pE0 - op0, pE1 - op1, pE2 - op2
+    x0, x1, x2 = _cross(ap0, ap1, ap2, r0, r1, r2)
+    y0, y1, y2 = _cross(wp0, wp1, wp2, r0, r1, r2)
+    y0, y1, y2 = _cross(wp0, wp1, wp2, y0, y1, y2)
+    W[drift, j], W[drift + 1, j], W[drift + 2, j] = lp0 + x0 + y0, lp1 + x1 + y1, lp2 + x2 + y2
 
 
-def kernels() -> dict[str, Any]:
-    """The compiled ``reduced`` and ``task`` kernels (compiled on first call; needs numba)."""
-    global _COMPILED
-    if _COMPILED is None:
-        import numba
+@kernel
+def kinematics(W, j, q, nu, g, n, out):
+    r""":math:`\dot q = \tilde S(q)\nu` (3 + n rows): ``MobileManipulator.kinematics``."""
+    d = W[g + G_STRIDE * n + T_D, j]
+    ct, st = sincos(W[q + 2, j])
+    v, w = W[nu, j], W[nu + 1, j]
+    W[out, j], W[out + 1, j], W[out + 2, j] = v * ct - d * w * st, v * st + d * w * ct, w
+    for k in range(n):
+        W[out + 3 + k, j] = W[nu + 2 + k, j]
 
-        g = globals()
-        for name in ("_cross", "_frames_one", "_rnea_one", "_reduced", "_task"):
-            try:
-                g[name] = numba.njit(cache=True)(g[name])
-            except RuntimeError:  # no writable cache directory: compile in every process
-                g[name] = numba.njit(cache=False)(g[name])
-        _COMPILED = {"reduced": g["_reduced"], "task": g["_task"]}
-    return _COMPILED
+
+@kernel
+def generalised_input(W, j, tau, g, n, out):
+    r""":math:`\mathrm{blockdiag}(\bar B, I)\tau` (2 + n rows): ``MobileManipulator.generalised_input``."""
+    t = g + G_STRIDE * n
+    t1, t2 = W[tau, j], W[tau + 1, j]
+    W[out, j] = (t1 + t2) * W[t + T_INV_RHO, j]
+    W[out + 1, j] = (t1 - t2) * W[t + T_R_RHO, j]
+    for k in range(n):
+        W[out + 2 + k, j] = W[tau + 2 + k, j]
+
+
+@kernel
+def torques_for(W, j, u, g, n, out):
+    r"""Inverse of :func:`generalised_input` (2 + n rows): ``MobileManipulator.torques_for``."""
+    t = g + G_STRIDE * n
+    half, inv_r = W[t + T_HALF, j], W[t + T_INV_R, j]
+    u0, u1 = W[u, j], W[u + 1, j] * inv_r
+    W[out, j], W[out + 1, j] = half * (u0 + u1), half * (u0 - u1)
+    for k in range(n):
+        W[out + 2 + k, j] = W[u + 2 + k, j]
+
+
+@kernel
+def solve(W, j, A, rhs, m, out, work):
+    """``out = A^-1 rhs`` for an m x m symmetric positive-definite ``A`` (row-major, kept).
+
+    Cholesky ``A = L L^T`` into the m*m rows at ``work``, then two triangular solves; ``out``
+    may be ``rhs``.
+    """
+    for r in range(m):
+        for c in range(r + 1):
+            s = W[A + r * m + c, j]
+            for k in range(c):
+                s -= W[work + r * m + k, j] * W[work + c * m + k, j]
+            if r == c:
+                W[work + r * m + r, j] = math.sqrt(s)
+            else:
+                W[work + r * m + c, j] = s / W[work + c * m + c, j]
+    for r in range(m):
+        s = W[rhs + r, j]
+        for k in range(r):
+            s -= W[work + r * m + k, j] * W[out + k, j]
+        W[out + r, j] = s / W[work + r * m + r, j]
+    for r in range(m - 1, -1, -1):
+        s = W[out + r, j]
+        for k in range(r + 1, m):
+            s -= W[work + k * m + r, j] * W[out + k, j]
+        W[out + r, j] = s / W[work + r * m + r, j]
+
+
+@kernel
+def matvec(W, j, A, x, r, c, out):
+    """``out = A x`` for an r x c row-major ``A`` (``out`` must not overlap ``x``)."""
+    for a in range(r):
+        s = 0.0
+        for b in range(c):
+            s += W[A + a * c + b, j] * W[x + b, j]
+        W[out + a, j] = s
+
+
+@kernel
+def copy(W, j, src, dst, m):
+    """Copy m rows of robot j."""
+    for a in range(m):
+        W[dst + a, j] = W[src + a, j]
+
+
+@kernel
+def subtract(W, j, a, b, m, out):
+    """``out = a - b`` over m rows."""
+    for k in range(m):
+        W[out + k, j] = W[a + k, j] - W[b + k, j]
+
+
+@kernel
+def add(W, j, a, b, m, out):
+    """``out = a + b`` over m rows."""
+    for k in range(m):
+        W[out + k, j] = W[a + k, j] + W[b + k, j]

@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from nonholo._validation import show
+from nonholo.kernels.builder import Builder
 from nonholo.manipulator import _kernel
 from nonholo.manipulator.arm import Arm, PlanarArm, rotation_rpy
 from nonholo.manipulator.dynamics import (
@@ -283,16 +284,9 @@ class MobileManipulator:
 
         Shapes (..., 3), (..., 3, 2 + n), (..., 3); ``fast`` as for :meth:`reduced_dynamics`.
         """
+        del fast  # the compiled twin is compile_task_terms, run inside the compiled loop
         q, nu = np.asarray(q, dtype=float), np.asarray(nu, dtype=float)
-        if not self._use_kernel(fast):
-            return self.ee_position(q), self.jacobian(q), self.ee_acceleration_drift(q, nu)
-        shape = np.broadcast_shapes(q.shape[:-1], nu.shape[:-1])
-        q2 = np.ascontiguousarray(np.broadcast_to(q, (*shape, self.n_q)).reshape(-1, self.n_q))
-        nu2 = np.ascontiguousarray(np.broadcast_to(nu, (*shape, self.n_nu)).reshape(-1, self.n_nu))
-        N = q2.shape[0]
-        p, J, a = np.empty((N, 3)), np.empty((N, 3, self.n_nu)), np.empty((N, 3))
-        _kernel.kernels()["task"](q2, nu2, self._geom, self.com_offset, p, J, a)
-        return p.reshape((*shape, 3)), J.reshape((*shape, 3, self.n_nu)), a.reshape((*shape, 3))
+        return self.ee_position(q), self.jacobian(q), self.ee_acceleration_drift(q, nu)
 
     def ee_acceleration_drift(self, q: np.ndarray, nu: np.ndarray) -> np.ndarray:
         r""":math:`\dot J\nu`: the end effector's acceleration at :math:`\dot\nu = 0`, (..., 3)."""
@@ -391,39 +385,17 @@ class MobileManipulator:
         Fp = self.platform.reduced_friction(q[..., :3], nu[..., :2])
         return np.concatenate([Fp, np.zeros((*Fp.shape[:-1], self.n_joints))], axis=-1)
 
-    def _use_kernel(self, fast: bool | None) -> bool:
-        if fast is None:
-            return _kernel.available()
-        if fast and not _kernel.available():
-            raise ValueError("fast = True: needs numba (pip install 'nonholo[fast]')")
-        return bool(fast)
-
     def reduced_dynamics(
         self, q: np.ndarray, nu: np.ndarray, *, fast: bool | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         r"""``(M_tilde, b_tilde)``: ``M_tilde nu_dot + b_tilde = blockdiag(Bbar, I) tau``.
 
-        Shapes (..., 2 + n, 2 + n) and (..., 2 + n). ``fast``: the compiled kernel
-        (:mod:`nonholo.manipulator._kernel`; default when numba is importable) or, with
-        ``False``, the vectorised numpy recursion.
+        Shapes (..., 2 + n, 2 + n) and (..., 2 + n). ``fast`` is accepted for compatibility
+        and ignored: this is the numpy form; its compiled twin
+        (:meth:`compile_reduced_dynamics`) runs inside the compiled loop.
         """
+        del fast  # the compiled twin is compile_reduced_dynamics (the compiled loop runs it)
         q, nu = np.asarray(q, dtype=float), np.asarray(nu, dtype=float)
-        if self._use_kernel(fast):
-            shape = np.broadcast_shapes(q.shape[:-1], nu.shape[:-1])
-            q2 = np.ascontiguousarray(np.broadcast_to(q, (*shape, self.n_q)).reshape(-1, self.n_q))
-            nu2 = np.ascontiguousarray(
-                np.broadcast_to(nu, (*shape, self.n_nu)).reshape(-1, self.n_nu)
-            )
-            nn = self.n_nu
-            M_t = np.empty((q2.shape[0], nn, nn))
-            b_t = np.empty((q2.shape[0], nn))
-            p = self._dyn
-            _kernel.kernels()["reduced"](
-                q2, nu2, self._geom, p[0], p[1], self.com_offset, self.gravity, M_t, b_t
-            )
-            M_t = M_t.reshape((*shape, nn, nn))
-            b_t = b_t.reshape((*shape, nn)) + self._reduced_friction(q, nu)
-            return M_t, b_t
         f = self.frames(q)
         S = self.null_space(q)
         qd = self.kinematics(q, nu)
@@ -484,6 +456,158 @@ class MobileManipulator:
         """Torques reaching wheels and joints for commanded ``tau``: ``tau`` itself."""
         del t, q, nu
         return np.asarray(tau, dtype=float)
+
+    # ------------------------------------------------------------------ compiled forms
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> MobileManipulator:
+        """A random manipulator (planar or spatial arm, friction, mount), for the form tests.
+
+        The description is shared by the n robots (a manipulator's parameters are scalar).
+        """
+        from nonholo.manipulator.arm import SpatialArm
+        from nonholo.models.params import PlatformParams
+
+        del n
+        params = PlatformParams(
+            mass=rng.uniform(5, 15), inertia=rng.uniform(3, 8), com_offset=0.0,
+            wheel_radius=rng.uniform(0.1, 0.5), half_track=rng.uniform(0.2, 0.8),
+            friction=rng.uniform(0, 0.5), coulomb=rng.uniform(0, 1) * (rng.random() < 0.5),
+            coulomb_width=rng.uniform(0.05, 1),
+        )  # fmt: skip
+        platform = Platform(params, model="physical")
+        k = int(rng.integers(1, 4))
+        if rng.random() < 0.5:
+            arm: Arm = PlanarArm(
+                lengths=rng.uniform(0.2, 0.8, k), masses=rng.uniform(0.5, 4, k)
+            )
+            mount: Any = (rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), rng.uniform(-1, 1))
+        else:
+            dh = [(0.0, rng.uniform(0.1, 0.4), rng.uniform(0.2, 0.6), rng.uniform(-1.5, 1.5))
+                  for _ in range(k)]  # fmt: skip
+            arm = SpatialArm.from_dh(
+                dh, rng.uniform(0.5, 4, k), rng.uniform(-0.1, 0.1, (k, 3)).tolist(),
+                rng.uniform(0.01, 0.1, (k, 3)).tolist(),
+            )  # fmt: skip
+            mount = (*rng.uniform(-0.3, 0.3, 3), *rng.uniform(-0.5, 0.5, 3))
+        return cls(platform, arm, mount, gravity=float(rng.uniform(0, 10)))
+
+    def pack(self, b: Builder) -> int:
+        """Pack the geometry, inertias and wheel coefficients into rows (``_kernel`` layout)."""
+        a = self.arm
+        p = self.platform.params
+        rows: list[Any] = []
+        for k in range(a.n_joints):
+            rows += [*a.origin_R[k].ravel(), *a.origin_p[k], *a.axis[k], *a.coms[k]]
+            rows += [*a.inertias[k].ravel(), a.masses[k]]
+        rho, R = p.wheel_radius, p.half_track
+        kf = 2.0 * p.friction / rho**2  # Platform._friction_terms
+        rows += [*a.tool_p, *self._R_BM.ravel(), *self._p_BM, p.mass, p.inertia, p.com_offset]
+        rows += [self.gravity, 1.0 / rho, R / rho, 0.5 * rho, 1.0 / R, kf, kf * R**2]
+        rows += [p.coulomb, p.coulomb_width, rho, R]
+        assert len(rows) == _kernel.geometry_rows(a.n_joints)
+        return b.params(*rows)
+
+    def compile_reduced_dynamics(self, b: Builder) -> Any:
+        """Compiled twin of :meth:`reduced_dynamics`: ``emit(q, nu, M, h)``.
+
+        Writes ``M_tilde`` (``n_nu**2`` rows, row-major) at ``M`` and ``b_tilde`` at ``h``.
+        """
+        g, n = self.pack(b), self.n_joints
+        f = b.scratch(_kernel.frames_rows(n))
+        s = b.scratch(_kernel.reduced_rows(n))
+
+        def emit(q: Any, nu: Any, M: Any, h: Any) -> None:
+            b.call(_kernel.frames, q, g, n, f)
+            b.call(_kernel.reduced, q, nu, g, n, f, s, M, h)
+
+        return emit
+
+    def compile_task_terms(self, b: Builder) -> Any:
+        """Compiled twin of :meth:`task_terms`: ``emit(q, nu, p, J, drift)`` (3, 3 n_nu, 3 rows)."""
+        g, n = self.pack(b), self.n_joints
+        f = b.scratch(_kernel.frames_rows(n))
+
+        def emit(q: Any, nu: Any, p: Any, J: Any, drift: Any) -> None:
+            b.call(_kernel.frames, q, g, n, f)
+            b.call(_kernel.task, q, nu, g, n, f, p, J, drift)
+
+        return emit
+
+    def compile_torques_for(self, b: Builder) -> Any:
+        """Compiled twin of :meth:`torques_for`: ``emit(u, out)`` (n_nu rows)."""
+        g, n = self.pack(b), self.n_joints
+
+        def emit(u: Any, out: Any) -> None:
+            b.call(_kernel.torques_for, u, g, n, out)
+
+        return emit
+
+    def compile_inverse_dynamics(self, b: Builder) -> Any:
+        """Compiled twin of :meth:`inverse_dynamics`: ``emit(q, nu, nu_dot, out)`` (n_nu rows)."""
+        nn = self.n_nu
+        dynamics = self.compile_reduced_dynamics(b)
+        torques = self.compile_torques_for(b)
+        M, h, u = b.scratch(nn * nn), b.scratch(nn), b.scratch(nn)
+
+        def emit(q: Any, nu: Any, nu_dot: Any, out: Any) -> None:
+            dynamics(q, nu, M, h)
+            b.call(_kernel.matvec, M, nu_dot, nn, nn, u)
+            b.call(_kernel.add, u, h, nn, u)
+            torques(u, out)
+
+        return emit
+
+    def compile_forward_dynamics(self, b: Builder) -> Any:
+        """Compiled twin of :meth:`forward_dynamics`: ``emit(q, nu, tau, out)`` (n_nu rows)."""
+        g, n, nn = self.pack(b), self.n_joints, self.n_nu
+        dynamics = self.compile_reduced_dynamics(b)
+        M, h, u, work = b.scratch(nn * nn), b.scratch(nn), b.scratch(nn), b.scratch(nn * nn)
+
+        def emit(q: Any, nu: Any, tau: Any, out: Any) -> None:
+            dynamics(q, nu, M, h)
+            b.call(_kernel.generalised_input, tau, g, n, u)
+            b.call(_kernel.subtract, u, h, nn, u)
+            b.call(_kernel.solve, M, u, nn, out, work)
+
+        return emit
+
+    def compile_rate(self, b: Builder) -> Any:
+        """Compiled twin of ``kinematics`` + ``forward_dynamics(applied_torque(...))``.
+
+        Returns ``emit(t, x, u, out)``: ``q_dot`` (n_q rows at ``out``) and ``nu_dot`` (n_nu
+        rows at ``out + n_q``) from the state ``(q, nu)`` at ``x`` and the commanded torque at
+        ``u``.
+        """
+        from nonholo.kernels.builder import NotCompilable, compiled_method
+
+        make = compiled_method(self, "compile_applied_torque", "applied_torque")
+        if make is None:
+            raise NotCompilable(f"plant {type(self).__name__}: applied_torque has no compiled form")
+        applied = make(b)
+        if applied is None and type(self).compile_applied_torque is not (
+            MobileManipulator.compile_applied_torque
+        ):
+            raise NotCompilable(
+                f"plant {type(self).__name__}: a torque term has no compiled form"
+            )
+        g, n, nq = self.pack(b), self.n_joints, self.n_q
+        forward = self.compile_forward_dynamics(b)
+        tau = b.scratch(self.n_nu) if applied is not None else -1
+
+        def emit(t: str, x: Any, u: Any, out: Any) -> None:
+            b.call(_kernel.kinematics, x, x + nq, g, n, out)
+            if applied is None:
+                forward(x, x + nq, u, out + nq)
+            else:
+                applied(t, x, u, tau)
+                forward(x, x + nq, tau, out + nq)
+
+        return emit
+
+    def compile_applied_torque(self, b: Builder) -> Any:
+        """Compiled twin of :meth:`applied_torque`: None, the commanded torque is applied."""
+        del b
+        return None
 
     # ------------------------------------------------------------------ closed loop
     def simulate_closed_loop(

@@ -19,6 +19,10 @@ from nonholo._validation import check_vector, positive_number, show
 from nonholo.references.base import Reference, RefSample, sample_for
 
 __all__ = [
+    "EE_P",
+    "EE_PD",
+    "EE_PDD",
+    "MM_REF_ROWS",
     "EECircle",
     "EEFigureEight",
     "EELine",
@@ -28,6 +32,12 @@ __all__ = [
     "WholeBodyReference",
     "WholeBodySample",
 ]
+
+#: The whole-body reference block of the compiled loop: the platform cart's 9 rows in the
+#: platform's layout (``kernels.builder.REF_X .. REF_DW``; zeros without a cart), then the
+#: end-effector point, velocity and acceleration (3 rows each, world x y z).
+EE_P, EE_PD, EE_PDD = 9, 12, 15
+MM_REF_ROWS = 18
 
 
 @dataclass(frozen=True, eq=False)
