@@ -194,6 +194,7 @@ def compose(
     every_stage: bool,
     width: int | None = None,
     label: str = "a closed loop of the simulation core",
+    ref_rows: int = REF_ROWS,
 ) -> Composed:
     """Generate, compile (or load from the cache) and return the closed loop of a combination.
 
@@ -219,6 +220,9 @@ def compose(
         Robots per chunk; default :func:`chunk_width` of n.
     label : str
         What the loop is, for the "compiling ..." notice of its first run.
+    ref_rows : int
+        Rows of the reference block (the platform's 9; the mobile manipulator's whole-body
+        block has ``manipulator.references.MM_REF_ROWS``); the table's last axis.
 
     Notes
     -----
@@ -237,7 +241,7 @@ def compose(
     # stage's output is copied to RU, which is recorded.
     RUS = RU if not every_stage else RU + nu
     RR = RUS + nu if every_stage else RU + nu
-    b = Builder(n, RR + REF_ROWS)
+    b = Builder(n, RR + ref_rows)
     emit_rate = make_rate(b)
     emit_control = make_control(b)
     b.take()
@@ -292,7 +296,7 @@ def compose(
     final_control += [f"    W[{RU + a}, j] = W[{RUS + a}, j]" for a in range(nu)]
     prow, P = b.param_table()
     source = _TEMPLATE.format(
-        load_reference=_LOAD_REFERENCE.format(ref_rows=REF_ROWS, width=width, RR=RR),
+        load_reference=_LOAD_REFERENCE.format(ref_rows=ref_rows, width=width, RR=RR),
         imports=_imports(b),
         functions=functions,
         rows=rows,
@@ -301,7 +305,7 @@ def compose(
         RX=RX,
         RU=RU,
         RR=RR,
-        ref_rows=REF_ROWS,
+        ref_rows=ref_rows,
         width=width,
         every_stage=every_stage,
         steps=steps,

@@ -442,3 +442,43 @@ def add(W, j, a, b, m, out):
     """``out = a + b`` over m rows."""
     for k in range(m):
         W[out + k, j] = W[a + k, j] + W[b + k, j]
+
+
+@kernel
+def pinv_solve(W, j, J, nn, c0, m, k, winv, rhs, sd, out, A, work):
+    r"""``out = J_W^+ rhs`` for the k x m block of columns ``c0 ..`` of the k x nn row-major ``J``.
+
+    :math:`J_W^+ = W^{-1}J^T(JW^{-1}J^T + \lambda^2 I)^{-1}` with :math:`W^{-1}` the m rows at
+    ``winv`` and Nakamura's variable damping :math:`\lambda^2 = \lambda_0^2(1 - w/w_0)^2` where
+    :math:`w = \sqrt{\det(JW^{-1}J^T)} < w_0` (``w_0, lambda_0`` at ``sd, sd + 1``), else 0:
+    ``controllers._weighted_pinv``. ``A`` holds k*k rows, ``work`` k*k + k.
+    """
+    for r in range(k):
+        for c in range(k):
+            s = 0.0
+            for i in range(m):
+                s += W[J + r * nn + c0 + i, j] * W[winv + i, j] * W[J + c * nn + c0 + i, j]
+            W[A + r * k + c, j] = s
+    if k == 1:
+        det = W[A, j]
+    elif k == 2:
+        det = W[A, j] * W[A + 3, j] - W[A + 1, j] * W[A + 2, j]
+    else:
+        det = (
+            W[A, j] * (W[A + 4, j] * W[A + 8, j] - W[A + 5, j] * W[A + 7, j])
+            - W[A + 1, j] * (W[A + 3, j] * W[A + 8, j] - W[A + 5, j] * W[A + 6, j])
+            + W[A + 2, j] * (W[A + 3, j] * W[A + 7, j] - W[A + 4, j] * W[A + 6, j])
+        )
+    w = math.sqrt(max(det, 0.0))
+    thr, damp = W[sd, j], W[sd + 1, j]
+    if w < thr:
+        lam2 = damp * damp * (1.0 - w / thr) ** 2
+        for r in range(k):
+            W[A + r * k + r, j] += lam2
+    y = work + k * k
+    solve(W, j, A, rhs, k, y, work)
+    for i in range(m):
+        s = 0.0
+        for r in range(k):
+            s += W[J + r * nn + c0 + i, j] * W[y + r, j]
+        W[out + i, j] = W[winv + i, j] * s

@@ -46,8 +46,11 @@ from scipy.optimize import minimize
 
 from nonholo._validation import as_param, check_param, show
 from nonholo.controllers.base import KinematicController, TorqueController, TorqueOutput
+from nonholo.kernels.builder import Builder, compiled_method
+from nonholo.kernels.jit import kernel
+from nonholo.manipulator import _kernel
 from nonholo.manipulator.model import MobileManipulator
-from nonholo.manipulator.references import WholeBodySample
+from nonholo.manipulator.references import EE_P, EE_PD, EE_PDD, WholeBodySample
 
 __all__ = ["DecentralizedTracking", "WholeBodyIOL", "max_manipulability_posture"]
 
@@ -188,6 +191,48 @@ class _EndEffectorLaw(TorqueController):
         u_a = _mv(M_t[..., 2:, 2:], nu_dot[..., 2:]) + b_a
         return self.model.torques_for(np.concatenate([u_b, u_a], axis=-1))
 
+    # ------------------------------------------------------------------ compiled form
+    def _compile_task(self, b: Builder) -> tuple[Any, int]:
+        """``(emit(q, nu, ref), J)``: the compiled :meth:`_task`; J (k x n_nu) and a at rows.
+
+        The emitter writes the task Jacobian (the first ``task_dim`` rows of the whole-body
+        Jacobian, row-major, at ``J``) and the desired task acceleration ``a`` at ``J + 3 n_nu``
+        (``task_dim`` rows).
+        """
+        m = self.model
+        nn = m.n_nu
+        terms = m.compile_task_terms(b)
+        gains = b.params(self.kp, self.kd)
+        p, J, drift = b.scratch(3), b.scratch(3 * nn + 3), b.scratch(3)
+        a = J + 3 * nn
+
+        def emit(q: Any, nu: Any, ref: Any) -> None:
+            terms(q, nu, p, J, drift)
+            b.call(_task_acceleration, nu, ref, p, J, drift, gains, nn, m.task_dim, a)
+
+        return emit, J
+
+    def _compile_torques(self, b: Builder) -> Any:
+        """The compiled :meth:`_torques`: ``emit(q, nu, nu_dot, out)`` (n_nu rows)."""
+        m = self.model
+        nn = m.n_nu
+        if self.compensate:
+            return m.compile_inverse_dynamics(b)
+        dynamics = m.compile_reduced_dynamics(b)
+        torques = m.compile_torques_for(b)
+        M, h = b.scratch(nn * nn), b.scratch(nn)
+        nu_b, h_b, nu_a, h_a, u = (b.scratch(nn) for _ in range(5))
+
+        def emit(q: Any, nu: Any, nu_dot: Any, out: Any) -> None:
+            dynamics(q, nu, M, h)
+            b.call(_split_velocity, nu, nn, nu_b, nu_a)
+            dynamics(q, nu_b, M, h_b)  # M does not depend on nu
+            dynamics(q, nu_a, M, h_a)
+            b.call(_decoupled, M, nu_dot, h_b, h_a, nn, u)
+            torques(u, out)
+
+        return emit
+
 
 @dataclass(frozen=True, eq=False)
 class WholeBodyIOL(_EndEffectorLaw):
@@ -270,6 +315,45 @@ class WholeBodyIOL(_EndEffectorLaw):
         tau = self._torques(q, nu, self.acceleration(q, nu, ref))
         return TorqueOutput(tau, nu, np.zeros((*tau.shape[:-1], 0)))
 
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> WholeBodyIOL:
+        """A random law on a random model (:meth:`MobileManipulator.example`), for the form tests."""
+        model = MobileManipulator.example(rng, n)
+        return cls(
+            model, kp=rng.uniform(5, 40), kd=rng.uniform(2, 15),
+            posture=rng.uniform(-1, 1, model.n_joints), k_posture=rng.uniform(0, 5),
+            k_null=rng.uniform(0, 5), compensate=bool(rng.random() < 0.7),
+            singularity_threshold=rng.uniform(0.01, 0.5), damping=rng.uniform(0.01, 0.2),
+            weights=rng.uniform(0.5, 2, model.n_nu),
+        )  # fmt: skip
+
+    def compile_output(self, b: Builder) -> Any:
+        """Compiled twin of :meth:`output`: ``emit(t, x, ref, out)`` writes ``tau, V_c``.
+
+        ``x`` holds q then nu, ``ref`` the whole-body block (``references.MM_REF_ROWS``).
+        """
+        m = self.model
+        nq, nn, n, k = m.n_q, m.n_nu, m.n_joints, m.task_dim
+        task, J = self._compile_task(b)
+        torques = self._compile_torques(b)
+        g = b.params(self.k_null, self.k_posture, self.singularity_threshold, self.damping)
+        b.params(*(1.0 / self.weights), *self.posture)
+        a0, acc = b.scratch(nn), b.scratch(nn)
+        A, work = b.scratch(k * k), b.scratch(k * k + k)
+        a = J + 3 * nn
+
+        def emit(t: str, x: Any, ref: Any, out: Any) -> None:
+            del t
+            task(x, x + nq, ref)
+            b.call(_null_motion, x, x + nq, g, g + 4 + nn, n, a0)
+            b.call(_minus_matvec, J, a0, k, nn, a)  # a - J a0
+            b.call(_kernel.pinv_solve, J, nn, 0, nn, k, g + 4, a, g + 2, acc, A, work)
+            b.call(_kernel.add, acc, a0, nn, acc)
+            torques(x, x + nq, acc, out)
+            b.call(_kernel.copy, x + nq, out + nn, nn)  # V_c: the measured nu
+
+        return emit
+
 
 @dataclass(frozen=True, eq=False)
 class DecentralizedTracking(_EndEffectorLaw):
@@ -351,3 +435,137 @@ class DecentralizedTracking(_EndEffectorLaw):
         tau = self._torques(q, nu, nu_dot)
         V_c = np.concatenate([np.broadcast_to(V_c, (*nu[..., 2:].shape[:-1], 2)), nu[..., 2:]], -1)
         return TorqueOutput(tau, V_c, np.zeros((*tau.shape[:-1], 0)))
+
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> DecentralizedTracking:
+        """A random law (random velocity-gain platform law) on a random model, for the form tests."""
+        from nonholo.controllers.velocity_gain import VelocityGain
+
+        while True:  # the decentralised law needs as many joints as task coordinates
+            model = MobileManipulator.example(rng, n)
+            if model.n_joints >= model.task_dim:
+                break
+        law = VelocityGain.example(rng, n)
+        return cls(
+            model, kp=rng.uniform(5, 40), kd=rng.uniform(2, 15),
+            posture=rng.uniform(-1, 1, model.n_joints), k_posture=rng.uniform(0, 5),
+            k_null=rng.uniform(0, 5), compensate=bool(rng.random() < 0.7),
+            singularity_threshold=rng.uniform(0.01, 0.5), damping=rng.uniform(0.01, 0.2),
+            kinematic=law, k4=rng.uniform(2, 20),
+        )  # fmt: skip
+
+    def compile_output(self, b: Builder) -> Any:
+        """Compiled twin of :meth:`output`: ``emit(t, x, ref, out)`` writes ``tau, V_c``.
+
+        None when the platform's velocity law has no compiled ``command_rate``. The law reads
+        the cart's block, the first 9 rows of the whole-body block ``ref``.
+        """
+        rate = compiled_method(self.kinematic, "compile_command_rate", "command_rate")
+        if rate is None:
+            return None
+        m = self.model
+        nq, nn, n, k = m.n_q, m.n_nu, m.n_joints, m.task_dim
+        emit_rate = rate(b, m.com_offset)
+        task, J = self._compile_task(b)
+        torques = self._compile_torques(b)
+        g = b.params(self.k_null, self.k_posture, self.singularity_threshold, self.damping)
+        b.params(*np.ones(n), *self.posture, self.k4)
+        s, acc, a0 = b.scratch(4), b.scratch(nn), b.scratch(n)
+        A, work = b.scratch(k * k), b.scratch(k * k + k)
+        a = J + 3 * nn
+
+        def emit(t: str, x: Any, ref: Any, out: Any) -> None:
+            emit_rate(t, x, x + nq, ref, s)  # V_c, V_c_dot of the platform's law (Eq. (14))
+            b.call(_platform_acceleration, x + nq, s, g + 4 + 2 * n, acc)  # Fig. 2
+            task(x, x + nq, ref)
+            b.call(_arm_null_motion, x, x + nq, g, g + 4 + n, n, a0)
+            b.call(_minus_block, J, acc, k, nn, 0, 2, a)  # a - J_b Vd_dot
+            b.call(_minus_block, J, a0, k, nn, 2, n, a)  # - J_a a0
+            b.call(_kernel.pinv_solve, J, nn, 2, n, k, g + 4, a, g + 2, acc + 2, A, work)
+            b.call(_kernel.add, acc + 2, a0, n, acc + 2)
+            torques(x, x + nq, acc, out)
+            b.call(_kernel.copy, s, out + nn, 2)
+            b.call(_kernel.copy, x + nq + 2, out + nn + 2, n)
+
+        return emit
+
+
+# ---------------------------------------------------------------------- compiled forms
+@kernel
+def _task_acceleration(W, j, nu, ref, p, J, drift, gains, nn, k, a):
+    """``a = p_ddot_d + kd (p_dot_d - J nu) + kp (p_d - p) - Jdot nu`` on the task rows."""
+    kp, kd = W[gains, j], W[gains + 1, j]
+    for r in range(k):
+        Jnu = 0.0
+        for c in range(nn):
+            Jnu += W[J + r * nn + c, j] * W[nu + c, j]
+        e = W[ref + EE_P + r, j] - W[p + r, j]
+        e_dot = W[ref + EE_PD + r, j] - Jnu
+        W[a + r, j] = W[ref + EE_PDD + r, j] + kd * e_dot + kp * e - W[drift + r, j]
+
+
+@kernel
+def _null_motion(W, j, q, nu, g, posture, n, a0):
+    """WholeBodyIOL's ``a0 = -k_null nu + k_posture (0, 0, q_pref - q_a)``."""
+    k_null, k_post = W[g, j], W[g + 1, j]
+    a0_0, a0_1 = -k_null * W[nu, j], -k_null * W[nu + 1, j]
+    W[a0, j], W[a0 + 1, j] = a0_0, a0_1
+    for i in range(n):
+        W[a0 + 2 + i, j] = -k_null * W[nu + 2 + i, j] + k_post * (
+            W[posture + i, j] - W[q + 3 + i, j]
+        )
+
+
+@kernel
+def _arm_null_motion(W, j, q, nu, g, posture, n, a0):
+    """DecentralizedTracking's ``a0 = k_posture (q_pref - q_a) - k_null q_dot_a``."""
+    k_null, k_post = W[g, j], W[g + 1, j]
+    for i in range(n):
+        W[a0 + i, j] = k_post * (W[posture + i, j] - W[q + 3 + i, j]) - k_null * W[nu + 2 + i, j]
+
+
+@kernel
+def _platform_acceleration(W, j, nu, s, k4, acc):
+    """``Vd_dot = V_c_dot + k4 (V_c - V)`` (the torque loop of Fig. 2) into acc's base rows."""
+    W[acc, j] = W[s + 2, j] + W[k4, j] * (W[s, j] - W[nu, j])
+    W[acc + 1, j] = W[s + 3, j] + W[k4, j] * (W[s + 1, j] - W[nu + 1, j])
+
+
+@kernel
+def _minus_matvec(W, j, J, x, k, nn, a):
+    """``a = a - J x`` for the row-major k x nn ``J``."""
+    for r in range(k):
+        s = 0.0
+        for c in range(nn):
+            s += W[J + r * nn + c, j] * W[x + c, j]
+        W[a + r, j] = W[a + r, j] - s
+
+
+@kernel
+def _minus_block(W, j, J, x, k, nn, c0, m, a):
+    """``a = a - J[:, c0:c0 + m] x`` for the row-major k x nn ``J``."""
+    for r in range(k):
+        s = 0.0
+        for c in range(m):
+            s += W[J + r * nn + c0 + c, j] * W[x + c, j]
+        W[a + r, j] = W[a + r, j] - s
+
+
+@kernel
+def _split_velocity(W, j, nu, nn, nu_b, nu_a):
+    """``nu_b = (v, w, 0 ..)``, the arm frozen; ``nu_a = (0, 0, q_dot_a)``, the base at rest."""
+    for c in range(nn):
+        base = 1.0 if c < 2 else 0.0
+        W[nu_b + c, j] = base * W[nu + c, j]
+        W[nu_a + c, j] = (1.0 - base) * W[nu + c, j]
+
+
+@kernel
+def _decoupled(W, j, M, nu_dot, h_b, h_a, nn, u):
+    """Each subsystem's own block: ``u_b = M_bb nu_dot_b + b_b``, ``u_a = M_aa nu_dot_a + b_a``."""
+    for r in range(nn):
+        lo, hi, h = (0, 2, h_b) if r < 2 else (2, nn, h_a)
+        s = W[h + r, j]
+        for c in range(lo, hi):
+            s += W[M + r * nn + c, j] * W[nu_dot + c, j]
+        W[u + r, j] = s

@@ -469,7 +469,7 @@ class MobileManipulator:
 
         del n
         params = PlatformParams(
-            mass=rng.uniform(5, 15), inertia=rng.uniform(3, 8), com_offset=0.0,
+            mass=rng.uniform(5, 15), inertia=rng.uniform(3, 8), com_offset=rng.uniform(0, 0.3),
             wheel_radius=rng.uniform(0.1, 0.5), half_track=rng.uniform(0.2, 0.8),
             friction=rng.uniform(0, 0.5), coulomb=rng.uniform(0, 1) * (rng.random() < 0.5),
             coulomb_width=rng.uniform(0.05, 1),
