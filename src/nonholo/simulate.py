@@ -945,6 +945,9 @@ def _adaptive(
 
 # ---------------------------------------------------------------------- failures
 def _names(loop: _DynamicLoop | _KinematicLoop) -> tuple[list[str], list[str]]:
+    names = getattr(loop, "names", None)
+    if names is not None:  # a loop with its own layout (manipulator.loop.ManipulatorLoop)
+        return names()
     if isinstance(loop, _DynamicLoop):
         return (
             ["q"] * 3 + ["V"] * 2 + ["z"] * loop.nz,

@@ -20,6 +20,11 @@ Row layouts (offsets from the first row of each block):
   inertia ``I`` (9), then the end-effector point ``p_E``.
 * the number of joints ``n`` and matrix sizes ``m`` are literal ints of the generated source.
 
+The large kernels (frames, Newton–Euler, the reduced dynamics, the task terms, the solves)
+are compiled as functions of their own (``inline="never"``), once for every loop that calls
+them: inlined at each of their call sites in a closed loop (the plant's and the controller's
+model each call them), they made one loop's first compilation take minutes.
+
 ``tests/manipulator/test_mm_compiled_forms.py`` holds every form to its numpy twin (1e-12).
 
 References
@@ -83,7 +88,7 @@ def reduced_rows(n: int) -> int:
     return 9 * n + 4 * nq + nq * nn
 
 
-@kernel
+@kernel(inline="never")
 def frames(W, j, q, g, n, f):
     """World frames of the chain at ``q`` (``kinematics.frames``): rows at ``f``."""
     ct, st = sincos(W[q + 2, j])
@@ -155,7 +160,7 @@ def _cross(a0, a1, a2, b0, b1, b2):
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
-@kernel
+@kernel(inline="never")
 def rnea(W, j, q, f, g, n, qd, qdd, gscale, s, out):
     r"""``M(q) qdd + C(q, qd) qd + gscale g(q)`` (3 + n rows at ``out``): ``dynamics.inverse_dynamics``.
 
@@ -232,7 +237,7 @@ def rnea(W, j, q, f, g, n, qd, qdd, gscale, s, out):
     W[out + 2, j] = W[t + T_IB, j] * W[qdd + 2, j] + n2 + k2
 
 
-@kernel
+@kernel(inline="never")
 def reduced(W, j, q, nu, g, n, f, s, M, h):
     r"""``M_tilde`` (row-major at ``M``) and ``b_tilde`` (at ``h``) at ``(q, nu)``: ``reduced_dynamics``.
 
@@ -299,7 +304,7 @@ def reduced(W, j, q, nu, g, n, f, s, M, h):
     W[h + 1, j] += b2
 
 
-@kernel
+@kernel(inline="never")
 def task(W, j, q, nu, g, n, f, p, J, drift):
     """End-effector point, whole-body Jacobian ``J = J_q S`` (row-major) and drift ``Jdot nu``.
 
@@ -385,7 +390,7 @@ def torques_for(W, j, u, g, n, out):
         W[out + 2 + k, j] = W[u + 2 + k, j]
 
 
-@kernel
+@kernel(inline="never")
 def solve(W, j, A, rhs, m, out, work):
     """``out = A^-1 rhs`` for an m x m symmetric positive-definite ``A`` (row-major, kept).
 
@@ -444,7 +449,7 @@ def add(W, j, a, b, m, out):
         W[out + k, j] = W[a + k, j] + W[b + k, j]
 
 
-@kernel
+@kernel(inline="never")
 def pinv_solve(W, j, J, nn, c0, m, k, winv, rhs, sd, out, A, work):
     r"""``out = J_W^+ rhs`` for the k x m block of columns ``c0 ..`` of the k x nn row-major ``J``.
 

@@ -4,7 +4,9 @@ State per robot ``x = (q, nu, z)``: ``3 + n`` coordinates, ``2 + n`` reduced vel
 the controller's ``n_states``. The controller runs at every RK4 stage (a smooth ODE, 4th
 order), or is held over a ``control_period`` (zero-order hold). The reference does not depend
 on the state, so it is sampled once on the half-step grid, as :func:`nonholo.simulate` does.
-Only ``method="rk4"`` is offered here.
+Only ``method="rk4"`` is offered here: the integrator is :func:`nonholo.simulate`'s own (its
+numpy ``_rk4``, or the compiled loop the core composes from the plant's and the controller's
+compiled forms, :class:`~nonholo.manipulator.loop.ManipulatorLoop`).
 """
 
 from __future__ import annotations
@@ -19,10 +21,45 @@ from nonholo._memory import SIMULATION_REMEDY, check_memory, simulation_estimate
 from nonholo._validation import show
 from nonholo.controllers.base import TorqueController
 from nonholo.exceptions import SimulationError
+from nonholo.kernels.builder import NotCompilable
+from nonholo.manipulator.loop import ManipulatorLoop
 from nonholo.manipulator.references import WholeBodyReference
-from nonholo.simulate import _half_step_times, check_timing, raise_first_nonfinite
+from nonholo.simulate import _half_step_times, _rk4, check_timing, raise_first_nonfinite
 
 __all__ = ["simulate_manipulator"]
+
+
+def _compiled_run(
+    loop: ManipulatorLoop,
+    reference: WholeBodyReference,
+    x0: np.ndarray,
+    dt: float,
+    n_steps: int,
+    hold: int | None,
+    out_idx: np.ndarray,
+) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, int]:
+    """The loop in the compiled core: ``((X, U), "", threads)``, or ``(None, why, 1)``."""
+    from nonholo.kernels import compose, jit
+
+    try:
+        make_rate, make_control = loop.compiled_parts()
+    except NotCompilable as exc:
+        return None, str(exc), 1
+    if not jit.numba_available():
+        return None, "numba cannot be imported (pip install --force-reinstall numba)", 1
+    n = x0.shape[0]
+    try:
+        composed = compose.compose(
+            n, loop.nq + loop.nn, loop.nz, loop.nu, loop.zdot_row, make_rate, make_control,
+            hold is None, label=loop.label(n), ref_rows=loop.ref_rows,
+        )  # fmt: skip
+    except NotCompilable as exc:
+        return None, str(exc), 1
+    table = loop.reference_table(reference, dt, n_steps)
+    idx = np.zeros(n, dtype=np.int64)
+    out = np.ascontiguousarray(out_idx, dtype=np.int64)
+    X, U, threads = composed.run(x0, table, idx, dt, n_steps, hold or 0, out)
+    return (X, U), "", threads
 
 log = logging.getLogger(__name__)
 
@@ -37,33 +74,6 @@ def _state(name: str, value: Any, size: int) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} = {show(value)}: must be finite")
     return arr
-
-
-def _rk4_step(
-    t: float,
-    x: np.ndarray,
-    u: np.ndarray,
-    dt: float,
-    hold: int | None,
-    step: int,
-    control: Any,
-    rate: Any,
-) -> np.ndarray:
-    """One classical RK4 step; the controller at every stage, or ``u`` held (``hold``)."""
-    if hold is None:  # each stage state formed once, for the law and for the rate
-        k1 = rate(t, x, u)
-        x2 = x + dt / 2 * k1
-        k2 = rate(t + dt / 2, x2, control(t + dt / 2, x2, 2 * step + 1))
-        x3 = x + dt / 2 * k2
-        k3 = rate(t + dt / 2, x3, control(t + dt / 2, x3, 2 * step + 1))
-        x4 = x + dt * k3
-        k4 = rate(t + dt, x4, control(t + dt, x4, 2 * step + 2))
-    else:
-        k1 = rate(t, x, u)
-        k2 = rate(t + dt / 2, x + dt / 2 * k1, u)
-        k3 = rate(t + dt / 2, x + dt / 2 * k2, u)
-        k4 = rate(t + dt, x + dt * k3, u)
-    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def simulate_manipulator(
@@ -120,9 +130,6 @@ def simulate_manipulator(
         raise ValueError(f"method = {show(method)}: the mobile manipulator integrates with 'rk4' only")
     if fast is not None and not isinstance(fast, bool):
         raise ValueError(f"fast = {show(fast)}: must be true, false or none")
-    model = getattr(controller, "model", None)
-    if fast is not None and model is not None:
-        model._use_kernel(fast)  # raises if fast=True and numba is missing
     t_final, dt, n_steps, hold = check_timing(reference, t_final, dt, control_period)
     if (
         isinstance(output_every, bool)
@@ -168,67 +175,40 @@ def simulate_manipulator(
         f"the run ({n_steps} steps, {n_out} recorded samples of {robots})",
         SIMULATION_REMEDY,
     )
-    ref = reference.sample(_half_step_times(n_steps, dt, reference.duration), d)
-    use_fast = plant._use_kernel(fast)
-
-    def control(t: float, x: np.ndarray, k: int) -> np.ndarray:
-        out = controller.output(t, x[:, :nq], x[:, nq : nq + nn], x[:, nq + nn :], ref[k])
-        u = np.empty((n, 2 * nn + nz))
-        u[:, :nn] = out.tau
-        u[:, nn : 2 * nn] = out.V_c
-        u[:, 2 * nn :] = out.z_dot
-        return u
-
-    def rate(t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        q, nu = x[:, :nq], x[:, nq : nq + nn]
-        tau = plant.applied_torque(t, q, nu, u[:, :nn])
-        out = np.empty_like(x)
-        out[:, :nq] = plant.kinematics(q, nu)
-        out[:, nq : nq + nn] = plant.forward_dynamics(q, nu, tau, fast=use_fast)
-        out[:, nq + nn :] = u[:, 2 * nn :]
-        return out
-
+    loop = ManipulatorLoop(plant, controller)
     out_idx = np.arange(0, n_steps + 1, output_every)
     if out_idx[-1] != n_steps:
         out_idx = np.append(out_idx, n_steps)
     t_out = np.minimum(out_idx * dt, reference.duration)
-    X = np.empty((n, out_idx.size, nx))
-    U = np.empty((n, out_idx.size, 2 * nn + nz))
-    names = ["q"] * nq + ["nu"] * nn + ["z"] * nz
-    unames = ["tau"] * nn + ["V_c"] * nn + ["z_dot"] * nz
-
-    def check(t: float, x: np.ndarray, u: np.ndarray) -> None:
-        raise_first_nonfinite(t, [(x, names), (u, unames)])
-
     started = time.perf_counter()
-    # Overflow and NaN are caught by the finiteness checks and reported as SimulationError
-    # (time, robot, quantity); numpy's own warnings would only precede that message.
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        x = x0
-        j = 0
-        u = np.empty(0)
-        for step in range(n_steps + 1):
-            t = step * dt
-            if hold is None or step % hold == 0:
-                u = control(min(t, reference.duration), x, 2 * step)
-            if j < out_idx.size and out_idx[j] == step:
-                check(t, x, u)
-                X[:, j], U[:, j] = x, u
-                j += 1
-            if step == n_steps:
-                break
+    kernel, why, threads = "numpy", "", 1
+    arrays = None
+    if fast is not False:
+        arrays, why, threads = _compiled_run(loop, reference, x0, dt, n_steps, hold, out_idx)
+        if arrays is None and fast:
+            raise ValueError(f"fast = True: {why}")
+        kernel = "compiled" if arrays is not None else "numpy"
+    if arrays is None:
+        ref = reference.sample(_half_step_times(n_steps, dt, reference.duration), d)
+        # Overflow and NaN are caught by the finiteness checks and reported as SimulationError
+        # (time, robot, quantity); numpy's own warnings would only precede that message.
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             try:
-                x = _rk4_step(t, x, u, dt, hold, step, control, rate)
+                arrays = _rk4(loop, ref, x0, dt, n_steps, hold, out_idx)
             except np.linalg.LinAlgError as exc:  # a stage state overflowed into the solves
                 raise SimulationError(
-                    f"simulation became non-finite at t = {t:.6g} s: {exc} in a stage of the "
-                    "RK4 step (the state left the finite numbers)",
-                    time=float(t),
+                    f"simulation became non-finite: {exc} in a stage of an RK4 step (the "
+                    "state left the finite numbers)",
+                    time=float("nan"),
                     robot=0,
                     quantity="rate",
                 ) from None
-            if not np.isfinite(x).all():
-                check(t + dt, x, u)
+    X, U = arrays
+    xn, un = loop.names()
+    if not (np.isfinite(X).all() and np.isfinite(U).all()):
+        bad_t = ~(np.isfinite(X).all(axis=(0, 2)) & np.isfinite(U).all(axis=(0, 2)))
+        i = int(np.argmax(bad_t))
+        raise_first_nonfinite(float(t_out[i]), [(X[:, i], xn), (U[:, i], un)])
     wall = time.perf_counter() - started
     log.info("manipulator: %d robots x %d steps in %.3g s", n, n_steps, wall)
     if not batched:
@@ -240,9 +220,12 @@ def simulate_manipulator(
         "n_robots": n,
         "control_period": control_period,
         "output_every": int(output_every),
-        "kernel": "numba" if use_fast else "numpy",
+        "kernel": kernel,
+        "threads": threads,
         "seconds": wall,
     }
+    if why and kernel == "numpy":
+        info["kernel_reason"] = why
     return ManipulatorResult.from_arrays(
         t_out, X, U, plant=plant, controller=controller, reference=reference, info=info
     )

@@ -1,0 +1,101 @@
+"""The mobile manipulator as one more closed loop of the simulation core.
+
+States per robot ``x = (q, nu, z)``: ``3 + n`` coordinates, ``2 + n`` reduced velocities, the
+controller's ``n_states``. The controller's output ``u = (tau, V_c, z_dot)`` (``2 + n``,
+``2 + n``, ``n_states``). :class:`ManipulatorLoop` gives :func:`nonholo.simulate`'s integrators
+(the numpy ``simulate._rk4`` and the composed compiled loop) what they ask of a loop:
+``control``, ``rate``, ``compiled_parts`` and the names of the state's and the output's columns.
+The reference is the whole-body block of ``references.MM_REF_ROWS`` rows.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from nonholo.kernels.builder import NotCompilable, compiled_method
+from nonholo.manipulator.references import MM_REF_ROWS, WholeBodySample
+
+__all__ = ["ManipulatorLoop"]
+
+
+class ManipulatorLoop:
+    """MobileManipulator + whole-body torque controller on ``x = (q, nu, z)``."""
+
+    ref_rows = MM_REF_ROWS
+
+    def __init__(self, plant: Any, controller: Any) -> None:
+        self.plant, self.controller = plant, controller
+        self.nq, self.nn = plant.n_q, plant.n_nu
+        self.nz = int(controller.n_states)
+        self.nx = self.nq + self.nn + self.nz
+        self.nu = 2 * self.nn + self.nz
+        self.zdot_row = 2 * self.nn
+
+    def control(self, t: float, x: np.ndarray, ref: WholeBodySample) -> np.ndarray:
+        nq, nn = self.nq, self.nn
+        out = self.controller.output(t, x[:, :nq], x[:, nq : nq + nn], x[:, nq + nn :], ref)
+        u = np.empty((x.shape[0], self.nu))
+        u[:, :nn] = out.tau
+        u[:, nn : 2 * nn] = out.V_c
+        u[:, 2 * nn :] = out.z_dot
+        return u
+
+    def rate(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        nq, nn = self.nq, self.nn
+        q, nu = x[:, :nq], x[:, nq : nq + nn]
+        tau = self.plant.applied_torque(t, q, nu, u[:, :nn])
+        out = np.empty_like(x)
+        out[:, :nq] = self.plant.kinematics(q, nu)
+        out[:, nq : nq + nn] = self.plant.forward_dynamics(q, nu, tau)
+        out[:, nq + nn :] = u[:, 2 * nn :]
+        return out
+
+    def names(self) -> tuple[list[str], list[str]]:
+        """Column names of the state and of the controller output (for failure messages)."""
+        return (
+            ["q"] * self.nq + ["nu"] * self.nn + ["z"] * self.nz,
+            ["tau"] * self.nn + ["V_c"] * self.nn + ["z_dot"] * self.nz,
+        )
+
+    def compiled_parts(self) -> tuple[Any, Any]:
+        """``(make_rate, make_control)`` for :func:`nonholo.kernels.compose.compose`."""
+        rate = compiled_method(self.plant, "compile_rate", "kinematics", "forward_dynamics")
+        output = compiled_method(self.controller, "compile_output", "output")
+        if rate is None:
+            raise NotCompilable(f"plant {type(self.plant).__name__} has no compiled form")
+        if output is None:
+            raise NotCompilable(
+                f"controller {type(self.controller).__name__} has no compiled form"
+            )
+
+        def make_control(b: Any) -> Any:
+            emit = output(b)
+            if emit is None:
+                raise NotCompilable(
+                    f"controller {type(self.controller).__name__} has a part with no compiled form"
+                )
+            return emit
+
+        return rate, make_control
+
+    def reference_table(self, reference: Any, dt: float, n_steps: int) -> np.ndarray:
+        """The whole-body block on the half-step grid, shape (1, 2 n_steps + 1, MM_REF_ROWS)."""
+        from nonholo.simulate import _half_step_times, _reference_table
+
+        t = _half_step_times(n_steps, dt, reference.duration)
+        table = np.zeros((1, t.size, MM_REF_ROWS))
+        if reference.base is not None:
+            d = self.plant.com_offset
+            table[:, :, :9] = _reference_table(reference.base, d, dt, n_steps, 1)[0][:1]
+        ee = reference.end_effector.sample(t)
+        table[0, :, 9:12], table[0, :, 12:15], table[0, :, 15:18] = ee.p, ee.p_dot, ee.p_ddot
+        return table
+
+    def label(self, n: int) -> str:
+        """The loop as the "compiling ..." notice names it."""
+        robots = "one robot" if n == 1 else "a batch"
+        return (
+            f"the loop {type(self.plant).__name__} + {type(self.controller).__name__} ({robots})"
+        )
