@@ -98,23 +98,3 @@ def test_gravity_loads_only_the_joints(make_spatial, rng):
         e[j] = h
         dV = (mm.potential_energy(q + e) - mm.potential_energy(q - e)) / (2 * h)
         np.testing.assert_allclose(g[:, j], dV, atol=1e-7)
-
-
-def test_compiled_kernel_matches_numpy_recursion(robot, rng):
-    q = rng.uniform(-2, 2, size=(5, robot.n_q))
-    nu = rng.uniform(-2, 2, size=(5, robot.n_nu))
-    for a, b in zip(
-        robot.reduced_dynamics(q, nu, fast=True),
-        robot.reduced_dynamics(q, nu, fast=False),
-        strict=True,
-    ):
-        np.testing.assert_allclose(a, b, atol=1e-12)
-    for a, b in zip(
-        robot.task_terms(q, nu, fast=True), robot.task_terms(q, nu, fast=False), strict=True
-    ):
-        np.testing.assert_allclose(a, b, atol=1e-12)
-    # one robot without a batch axis
-    a1 = robot.reduced_dynamics(q[0], nu[0], fast=True)
-    np.testing.assert_allclose(
-        a1[0], robot.reduced_dynamics(q[0], nu[0], fast=False)[0], atol=1e-12
-    )

@@ -41,6 +41,10 @@ def _compiled_run(
     """The loop in the compiled core: ``((X, U), "", threads)``, or ``(None, why, 1)``."""
     from nonholo.kernels import compose, jit
 
+    # the numpy form checks what the compiled one cannot report (a law's missing reference
+    # cart): one evaluation at the start raises its message before anything is compiled
+    first = reference.sample(np.zeros(1), loop.plant.com_offset)[0]
+    loop.control(0.0, x0[:1], first)
     try:
         make_rate, make_control = loop.compiled_parts()
     except NotCompilable as exc:
