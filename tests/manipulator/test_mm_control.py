@@ -186,9 +186,9 @@ def test_kernel_and_numpy_loops_agree(make_spatial):
         nh.simulate(mm, law, _circle_reference(mm), q0, t_final=0.5, dt=1e-2, fast=fast)
         for fast in (True, False)
     ]
-    assert runs[0].info["kernel"] == "numba" and runs[1].info["kernel"] == "numpy"
+    assert runs[0].info["kernel"] == "compiled" and runs[1].info["kernel"] == "numpy"
     np.testing.assert_allclose(runs[0].q_full, runs[1].q_full, atol=1e-10)
-    np.testing.assert_allclose(runs[0].tau, runs[1].tau, atol=1e-8)
+    np.testing.assert_allclose(runs[0].tau, runs[1].tau, atol=1e-10)
 
 
 def test_a_diverging_loop_raises_simulation_error(make_planar):

@@ -45,6 +45,7 @@ from nonholo.kernels.mathlib import sincos
 __all__ = [
     "add",
     "copy",
+    "ee_acceleration",
     "frames",
     "frames_rows",
     "generalised_input",
@@ -487,3 +488,39 @@ def pinv_solve(W, j, J, nn, c0, m, k, winv, rhs, sd, out, A, work):
         for r in range(k):
             s += W[J + r * nn + c0 + i, j] * W[y + r, j]
         W[out + i, j] = W[winv + i, j] * s
+
+
+@kernel(inline="never")
+def ee_acceleration(W, j, q, f, g, n, qd, qdd, out):
+    r"""World acceleration of the end-effector point for generalised ``(qd, qdd)`` (3 rows).
+
+    The twin of ``dynamics.end_effector_acceleration``: the outward pass of angular velocity,
+    angular acceleration and joint-origin acceleration (no gravity), then the point's
+    :math:`a + \alpha\times r + \omega\times(\omega\times r)`. With ``qd = S nu`` and
+    ``qdd = S_dot nu`` it is the drift ``Jdot nu`` of :func:`task`. Needs :func:`frames`.
+    """
+    wp0, wp1, wp2 = 0.0, 0.0, W[qd + 2, j]
+    ap0, ap1, ap2 = 0.0, 0.0, W[qdd + 2, j]
+    lp0, lp1, lp2 = W[qdd, j], W[qdd + 1, j], 0.0
+    op0, op1, op2 = W[q, j], W[q + 1, j], 0.0
+    for k in range(n):
+        jf = f + F_HEAD + F_STRIDE * k
+        o0, o1, o2 = W[jf + F_O, j], W[jf + F_O + 1, j], W[jf + F_O + 2, j]
+        r0, r1, r2 = o0 - op0, o1 - op1, o2 - op2
+        x0, x1, x2 = _cross(ap0, ap1, ap2, r0, r1, r2)
+        y0, y1, y2 = _cross(wp0, wp1, wp2, r0, r1, r2)
+        y0, y1, y2 = _cross(wp0, wp1, wp2, y0, y1, y2)
+        lp0, lp1, lp2 = lp0 + x0 + y0, lp1 + x1 + y1, lp2 + x2 + y2
+        qj, qjj = W[qd + 3 + k, j], W[qdd + 3 + k, j]
+        z0, z1, z2 = W[jf + F_Z, j], W[jf + F_Z + 1, j], W[jf + F_Z + 2, j]
+        wz0, wz1, wz2 = z0 * qj, z1 * qj, z2 * qj
+        x0, x1, x2 = _cross(wp0, wp1, wp2, wz0, wz1, wz2)
+        ap0, ap1, ap2 = ap0 + z0 * qjj + x0, ap1 + z1 * qjj + x1, ap2 + z2 * qjj + x2
+        wp0, wp1, wp2 = wp0 + wz0, wp1 + wz1, wp2 + wz2
+        op0, op1, op2 = o0, o1, o2
+    pe = f + F_HEAD + F_STRIDE * n
+    r0, r1, r2 = W[pe, j] - op0, W[pe + 1, j] - op1, W[pe + 2, j] - op2
+    x0, x1, x2 = _cross(ap0, ap1, ap2, r0, r1, r2)
+    y0, y1, y2 = _cross(wp0, wp1, wp2, r0, r1, r2)
+    y0, y1, y2 = _cross(wp0, wp1, wp2, y0, y1, y2)
+    W[out, j], W[out + 1, j], W[out + 2, j] = lp0 + x0 + y0, lp1 + x1 + y1, lp2 + x2 + y2
