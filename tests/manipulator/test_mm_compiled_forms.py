@@ -57,6 +57,8 @@ def _state(rng: np.random.Generator, model: Any, nz: int) -> dict[str, np.ndarra
         "z": rng.normal(0, 0.5, (N, nz)),
         "tau": rng.uniform(-5, 5, (N, nn)),
         "nu_dot": rng.uniform(-3, 3, (N, nn)),
+        "q_dot": rng.uniform(-2, 2, (N, nq)),
+        "q_ddot": rng.uniform(-3, 3, (N, nq)),
         "ref": np.concatenate([base, ee], axis=1),
     }
 
@@ -103,6 +105,11 @@ def _forms(obj: Any, s: dict[str, np.ndarray], name: str) -> tuple[list[str], np
     if name == "compile_forward_dynamics":
         out = obj.forward_dynamics(q, nu, s["tau"])
         return ["q", "nu", "tau"], out, lambda b: _adapt(obj.compile_forward_dynamics(b), "qnx", nq, nn)
+    if name in ("compile_bias", "compile_ee_acceleration"):
+        numpy = obj.bias if name == "compile_bias" else obj.ee_acceleration
+        out = numpy(q, s["q_dot"], s["q_ddot"])
+        emit = getattr(obj, name)
+        return ["q", "q_dot", "q_ddot"], out, lambda b: _adapt(emit(b), "qvv", nq, nn)
     if name == "compile_torques_for":
         out = obj.torques_for(s["tau"])
         return ["tau"], out, lambda b: _adapt(obj.compile_torques_for(b), "u", nq, nn)
@@ -118,6 +125,8 @@ def _adapt(emit: Any, kind: str, nq: int, nn: int) -> Any:
         return lambda t, x, ref, out: emit(x, x + nq, out, out + nn * nn)
     if kind == "task":
         return lambda t, x, ref, out: emit(x, x + nq, out, out + 3, out + 3 + 3 * nn)
+    if kind == "qvv":
+        return lambda t, x, ref, out: emit(x, x + nq, x + 2 * nq, out)
     if kind == "qnx":
         return lambda t, x, ref, out: emit(x, x + nq, x + nq + nn, out)
     return lambda t, x, ref, out: emit(x, out)
@@ -144,7 +153,7 @@ def test_compiled_form_equals_numpy_form(cls: type, name: str) -> None:
     s = _state(rng, _model(obj), getattr(obj, "n_states", 0))
     inputs, expected, make = _forms(obj, s, name)
     X = np.concatenate([s[k] for k in inputs], axis=1)
-    if name == "compile_applied_torque" and obj.compile_applied_torque(None) is None:
+    if name == "compile_applied_torque" and make(_Probe()) is None:
         np.testing.assert_array_equal(expected, s["tau"])  # None: the torque passes unchanged
         return
     run = compose.evaluator(N, X.shape[1], expected.shape[1], make)
@@ -152,3 +161,18 @@ def test_compiled_form_equals_numpy_form(cls: type, name: str) -> None:
     scale = np.maximum(np.abs(expected), 1.0)
     np.testing.assert_array_less(np.abs(got - expected) / scale, RTOL)
     assert MM_REF_ROWS == 18
+
+
+class _Probe:
+    """A builder stand-in that accepts everything (to ask whether a form exists)."""
+
+    n = N
+
+    def params(self, *values: Any) -> int:
+        return 0
+
+    def scratch(self, k: int) -> int:
+        return 0
+
+    def call(self, fn: Any, *args: Any) -> None:
+        pass

@@ -5,7 +5,8 @@ kinematics and recursive dynamics, end-effector controllers, the closed loop, re
 and scenario files. See ``docs/manipulator.md``.
 """
 
-from nonholo.manipulator.arm import Joint, PlanarArm, SpatialArm
+from nonholo.manipulator.arm import Joint, Payload, PlanarArm, SpatialArm
 from nonholo.manipulator.model import MobileManipulator
+from nonholo.manipulator.nonideal import DisturbedManipulator
 
-__all__ = ["Joint", "MobileManipulator", "PlanarArm", "SpatialArm"]
+__all__ = ["DisturbedManipulator", "Joint", "MobileManipulator", "Payload", "PlanarArm", "SpatialArm"]

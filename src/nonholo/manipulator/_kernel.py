@@ -14,7 +14,7 @@ Row layouts (offsets from the first row of each block):
   joint placement ``origin_R`` (9, row-major), ``origin_p`` (3), ``axis`` (3), the link's
   ``com`` (3), inertia (9, row-major) and mass; then at ``g + G_STRIDE n`` the tail: the tool
   point, the mount ``R_BM`` (9) and ``p_BM`` (3), the platform's mass and yaw inertia, ``d``,
-  gravity and the wheel coefficients (``T_*``).
+  gravity, the wheel coefficients (``T_*``) and the joints' viscous and Coulomb coefficients.
 * frames ``f`` (:func:`frames`, :func:`frames_rows` rows): the mount ``p_WM``, ``R_WM``, then per
   joint the origin ``o``, axis ``z``, link rotation ``R`` (9), centre of mass ``c`` and world
   inertia ``I`` (9), then the end-effector point ``p_E``.
@@ -65,7 +65,8 @@ G_OR, G_OP, G_AX, G_COM, G_IN, G_MASS = 0, 9, 12, 15, 18, 27
 G_STRIDE = 28
 T_TOOL, T_RBM, T_PBM, T_MB, T_IB, T_D, T_GRAV = 0, 3, 12, 15, 16, 17, 18
 T_INV_RHO, T_R_RHO, T_HALF, T_INV_R, T_KF, T_KR2, T_C, T_WC, T_RHO, T_R = range(19, 29)
-T_ROWS = 29
+T_INV_JW = 29  # 1 / joint_coulomb_width; then n viscous and n Coulomb joint coefficients
+T_ROWS = 30
 # frames rows: the mount's point and rotation, then per joint, then the end effector
 F_PM, F_RM = 0, 3
 F_HEAD = 12
@@ -75,7 +76,7 @@ F_STRIDE = 27
 
 def geometry_rows(n: int) -> int:
     """Rows of a packed geometry of ``n`` joints."""
-    return G_STRIDE * n + T_ROWS
+    return G_STRIDE * n + T_ROWS + 2 * n
 
 
 def frames_rows(n: int) -> int:
@@ -303,6 +304,12 @@ def reduced(W, j, q, nu, g, n, f, s, M, h):
         b2 += R * (c1 - c2) / rho
     W[h, j] += b1
     W[h + 1, j] += b2
+    inv_w = W[t + T_INV_JW, j]
+    for k in range(n):  # joint friction, the same law on q_dot_k
+        qk = W[nu + 2 + k, j]
+        W[h + 2 + k, j] += W[t + T_ROWS + k, j] * qk + W[t + T_ROWS + n + k, j] * math.tanh(
+            qk * inv_w
+        )
 
 
 @kernel(inline="never")

@@ -21,6 +21,7 @@ References
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -29,7 +30,7 @@ import numpy as np
 
 from nonholo._validation import show
 
-__all__ = ["Arm", "Joint", "PlanarArm", "SpatialArm", "rotation_rpy"]
+__all__ = ["Arm", "Joint", "Payload", "PlanarArm", "SpatialArm", "carrying", "rotation_rpy"]
 
 
 def rotation_rpy(rpy: Sequence[float]) -> np.ndarray:
@@ -419,3 +420,67 @@ def _rpy_of(R: np.ndarray) -> tuple[float, float, float]:
     if abs(abs(pitch) - np.pi / 2) < 1e-9:
         return 0.0, pitch, float(np.arctan2(-R[0, 1], R[1, 1]))
     return float(np.arctan2(R[2, 1], R[2, 2])), pitch, float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+@dataclass(frozen=True)
+class Payload:
+    r"""A rigid load held at the end effector: added to the last link's mass and inertia.
+
+    Parameters
+    ----------
+    mass : float
+        (kg), >= 0.
+    com : 3 floats, optional
+        Its centre of mass in the last link's frame (m); default the tool point.
+    inertia : 3 floats or 3x3, optional
+        Its inertia tensor about its centre of mass, in the last link's frame (kg m^2):
+        the diagonal or the matrix; default 0 (a point mass).
+
+    The loaded link (:func:`carrying`) has mass :math:`m = m_l + m_p`, centre
+    :math:`c = (m_l c_l + m_p c_p)/m` and, by the parallel-axis theorem,
+    :math:`I = \sum_i I_i + m_i(|d_i|^2 1 - d_i d_i^T)`, :math:`d_i = c_i - c`.
+    """
+
+    mass: float = 0.0
+    com: Any = None
+    inertia: Any = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        m = self.mass
+        if isinstance(m, bool) or not isinstance(m, int | float) or not np.isfinite(m) or m < 0:
+            raise ValueError(f"payload mass = {show(m)}: must be a finite number >= 0 (kg)")
+        object.__setattr__(self, "mass", float(m))
+        if self.com is not None:
+            object.__setattr__(self, "com", _vector("payload com", self.com, 3))
+        inertia = np.array(self.inertia, dtype=float) if np.ndim(self.inertia) else None
+        if inertia is None or inertia.shape not in ((3,), (3, 3)):
+            raise ValueError(f"payload inertia = {show(self.inertia)}: must be 3 numbers or 3x3")
+        if inertia.shape == (3,):
+            inertia = np.diag(inertia)
+        if not np.all(np.isfinite(inertia)) or np.any(np.linalg.eigvalsh(0.5 * (inertia + inertia.T)) < 0):
+            raise ValueError(
+                f"payload inertia = {show(self.inertia)}: must be finite, symmetric, >= 0"
+            )
+        object.__setattr__(self, "inertia", inertia)
+
+
+def carrying(arm: Arm, payload: Payload | None) -> Arm:
+    """A copy of ``arm`` whose last link carries ``payload`` (see :class:`Payload`); ``arm`` if None."""
+    if payload is None or (payload.mass == 0 and not np.any(payload.inertia)):
+        return arm
+    m_l, c_l, I_l = arm.masses[-1], arm.coms[-1], arm.inertias[-1]
+    m_p = payload.mass
+    c_p = arm.tool_p if payload.com is None else payload.com
+    m = m_l + m_p
+    c = (m_l * c_l + m_p * c_p) / m if m > 0 else c_l
+    inertia = I_l + payload.inertia
+    for mi, ci in ((m_l, c_l), (m_p, c_p)):
+        d = ci - c
+        inertia = inertia + mi * (d @ d * np.eye(3) - np.outer(d, d))
+    out = copy.copy(arm)
+    masses, coms, inertias = arm.masses.copy(), arm.coms.copy(), arm.inertias.copy()
+    masses[-1], coms[-1], inertias[-1] = m, c, inertia
+    for name, value in (("masses", masses), ("coms", coms), ("inertias", inertias)):
+        object.__setattr__(out, name, value)
+    out._freeze()
+    return out

@@ -49,7 +49,7 @@ import numpy as np
 from nonholo._validation import show
 from nonholo.kernels.builder import Builder
 from nonholo.manipulator import _kernel
-from nonholo.manipulator.arm import Arm, PlanarArm, rotation_rpy
+from nonholo.manipulator.arm import Arm, Payload, PlanarArm, carrying, rotation_rpy
 from nonholo.manipulator.dynamics import (
     end_effector_acceleration,
     inverse_dynamics,
@@ -98,6 +98,15 @@ class MobileManipulator:
         ``(x, y, z, roll, pitch, yaw)`` (m, rad). A planar arm needs roll = pitch = 0.
     gravity : float
         ``g`` (m/s^2) along world -z, >= 0 (it does no work on a planar arm).
+    payload : Payload, optional
+        A load at the end effector, added to the last link (:func:`~nonholo.manipulator.arm.carrying`).
+        A controller whose model has another payload (or none) does not know it.
+    joint_friction, joint_coulomb : float or sequence of n floats
+        Viscous (N m s/rad) and Coulomb (N m) friction at each joint, >= 0: joint i's net
+        torque is ``tau_i - f_i q_dot_i - c_i tanh(q_dot_i / joint_coulomb_width)``, the
+        platform's wheel friction law (Eq. (8)) applied to the joints.
+    joint_coulomb_width : float
+        Speed scale of the tanh (rad/s), > 0.
 
     Raises
     ------
@@ -119,6 +128,10 @@ class MobileManipulator:
     arm: Arm
     mount: Any = (0.0, 0.0, 0.0)
     gravity: float = GRAVITY
+    payload: Payload | None = None
+    joint_friction: Any = 0.0
+    joint_coulomb: Any = 0.0
+    joint_coulomb_width: float = 0.1
 
     def __post_init__(self) -> None:
         if not isinstance(self.platform, Platform):
@@ -149,11 +162,31 @@ class MobileManipulator:
         object.__setattr__(self, "mount", mount)
         object.__setattr__(self, "_R_BM", R_BM)
         object.__setattr__(self, "_p_BM", p_BM)
+        if self.payload is not None and not isinstance(self.payload, Payload):
+            raise ValueError(f"payload = {show(self.payload)}: must be a manipulator.Payload or None")
+        n = self.arm.n_joints
+        for name in ("joint_friction", "joint_coulomb"):
+            value = self._joint_vector(name, getattr(self, name), n)
+            object.__setattr__(self, name, value)
+        w = self.joint_coulomb_width
+        if isinstance(w, bool) or not isinstance(w, int | float) or not np.isfinite(w) or w <= 0:
+            raise ValueError(f"joint_coulomb_width = {show(w)}: must be a finite number > 0 (rad/s)")
+        object.__setattr__(self, "joint_coulomb_width", float(w))
+        # the links as the dynamics sees them: the last one with the payload
+        object.__setattr__(self, "_links", carrying(self.arm, self.payload))
         p = self.platform.params
-        object.__setattr__(self, "_dyn", (float(p.mass), float(p.inertia), self.arm.masses))
-        a = self.arm
-        geom = (a.origin_R, a.origin_p, a.axis, a.coms, a.inertias, a.tool_p, R_BM, p_BM, a.masses)
-        object.__setattr__(self, "_geom", tuple(np.ascontiguousarray(g, dtype=float) for g in geom))
+        object.__setattr__(self, "_dyn", (float(p.mass), float(p.inertia), self._links.masses))
+
+    @staticmethod
+    def _joint_vector(name: str, value: Any, n: int) -> np.ndarray:
+        try:
+            arr = np.broadcast_to(np.array(value, dtype=float), (n,)).copy()
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} = {show(value)}: must be one number or {n} numbers >= 0") from None
+        if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+            raise ValueError(f"{name} = {show(value)}: must be finite and >= 0")
+        arr.setflags(write=False)
+        return arr
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -189,7 +222,7 @@ class MobileManipulator:
     # ------------------------------------------------------------------ kinematics
     def frames(self, q: np.ndarray) -> Frames:
         """World placements of every frame of the chain (see :func:`kinematics.frames`)."""
-        return frames(self.arm, self._R_BM, self._p_BM, np.asarray(q, dtype=float))
+        return frames(self._links, self._R_BM, self._p_BM, np.asarray(q, dtype=float))
 
     def ee_position(self, q: np.ndarray) -> np.ndarray:
         """End-effector point ``p_WE`` (m), shape (..., 3)."""
@@ -321,10 +354,15 @@ class MobileManipulator:
         return out
 
     def friction_force(self, q: np.ndarray, q_dot: np.ndarray) -> np.ndarray:
-        """The platform's wheel friction (zero on the joints), shape (..., 3 + n)."""
+        """The platform's wheel friction and the joints' friction, shape (..., 3 + n)."""
         q, q_dot = np.asarray(q, dtype=float), np.asarray(q_dot, dtype=float)
         F = self.platform.friction_force(q[..., :3], q_dot[..., :3])
-        return np.concatenate([F, np.zeros((*F.shape[:-1], self.n_joints))], axis=-1)
+        qd = q_dot[..., 3:]
+        Fj = self.joint_friction * qd + self.joint_coulomb * np.tanh(qd / self.joint_coulomb_width)
+        shape = np.broadcast_shapes(F.shape[:-1], Fj.shape[:-1])
+        return np.concatenate(
+            [np.broadcast_to(F, (*shape, 3)), np.broadcast_to(Fj, (*shape, self.n_joints))], -1
+        )
 
     def constrained_dynamics(
         self, q: np.ndarray, q_dot: np.ndarray, tau: np.ndarray
@@ -379,11 +417,23 @@ class MobileManipulator:
         return b + self._reduced_friction(q, nu)
 
     def _reduced_friction(self, q: np.ndarray, nu: np.ndarray) -> np.ndarray | float:
+        """Wheel friction (Eq. (8)) on the platform rows, joint friction on the joint rows."""
         p = self.platform.params
-        if not np.any(p.friction) and not np.any(p.coulomb):  # viscous and Coulomb, Eq. (8)
+        wheels = bool(np.any(p.friction) or np.any(p.coulomb))
+        joints = bool(np.any(self.joint_friction) or np.any(self.joint_coulomb))
+        if not wheels and not joints:
             return 0.0
-        Fp = self.platform.reduced_friction(q[..., :3], nu[..., :2])
-        return np.concatenate([Fp, np.zeros((*Fp.shape[:-1], self.n_joints))], axis=-1)
+        nu = np.asarray(nu, dtype=float)
+        shape = np.broadcast_shapes(np.shape(q)[:-1], nu.shape[:-1])
+        out = np.zeros((*shape, self.n_nu))
+        if wheels:
+            out[..., :2] = self.platform.reduced_friction(q[..., :3], nu[..., :2])
+        if joints:
+            qd = nu[..., 2:]
+            out[..., 2:] = self.joint_friction * qd + self.joint_coulomb * np.tanh(
+                qd / self.joint_coulomb_width
+            )
+        return out
 
     def reduced_dynamics(
         self, q: np.ndarray, nu: np.ndarray, *, fast: bool | None = None
@@ -489,11 +539,20 @@ class MobileManipulator:
                 rng.uniform(0.01, 0.1, (k, 3)).tolist(),
             )  # fmt: skip
             mount = (*rng.uniform(-0.3, 0.3, 3), *rng.uniform(-0.5, 0.5, 3))
-        return cls(platform, arm, mount, gravity=float(rng.uniform(0, 10)))
+        payload = None
+        if rng.random() < 0.5:
+            payload = Payload(
+                float(rng.uniform(0, 3)), rng.uniform(-0.1, 0.1, 3), rng.uniform(0, 0.05, 3)
+            )
+        return cls(
+            platform, arm, mount, gravity=float(rng.uniform(0, 10)), payload=payload,
+            joint_friction=rng.uniform(0, 0.5, k), joint_coulomb=rng.uniform(0, 1, k),
+            joint_coulomb_width=float(rng.uniform(0.05, 1)),
+        )  # fmt: skip
 
     def pack(self, b: Builder) -> int:
         """Pack the geometry, inertias and wheel coefficients into rows (``_kernel`` layout)."""
-        a = self.arm
+        a = self._links
         p = self.platform.params
         rows: list[Any] = []
         for k in range(a.n_joints):
@@ -503,7 +562,8 @@ class MobileManipulator:
         kf = 2.0 * p.friction / rho**2  # Platform._friction_terms
         rows += [*a.tool_p, *self._R_BM.ravel(), *self._p_BM, p.mass, p.inertia, p.com_offset]
         rows += [self.gravity, 1.0 / rho, R / rho, 0.5 * rho, 1.0 / R, kf, kf * R**2]
-        rows += [p.coulomb, p.coulomb_width, rho, R]
+        rows += [p.coulomb, p.coulomb_width, rho, R, 1.0 / self.joint_coulomb_width]
+        rows += [*self.joint_friction, *self.joint_coulomb]
         assert len(rows) == _kernel.geometry_rows(a.n_joints)
         return b.params(*rows)
 
@@ -530,6 +590,34 @@ class MobileManipulator:
         def emit(q: Any, nu: Any, p: Any, J: Any, drift: Any) -> None:
             b.call(_kernel.frames, q, g, n, f)
             b.call(_kernel.task, q, nu, g, n, f, p, J, drift)
+
+        return emit
+
+    def ee_acceleration(self, q: np.ndarray, q_dot: np.ndarray, q_ddot: np.ndarray) -> np.ndarray:
+        """World acceleration of the end-effector point for generalised ``(q_dot, q_ddot)``, (..., 3)."""
+        q, q_dot, q_ddot = (np.asarray(a, dtype=float) for a in (q, q_dot, q_ddot))
+        return end_effector_acceleration(self.frames(q), q_dot, q_ddot)
+
+    def compile_ee_acceleration(self, b: Builder) -> Any:
+        """Compiled twin of :meth:`ee_acceleration`: ``emit(q, q_dot, q_ddot, out)`` (3 rows)."""
+        g, n = self.pack(b), self.n_joints
+        f = b.scratch(_kernel.frames_rows(n))
+
+        def emit(q: Any, q_dot: Any, q_ddot: Any, out: Any) -> None:
+            b.call(_kernel.frames, q, g, n, f)
+            b.call(_kernel.ee_acceleration, q, f, g, n, q_dot, q_ddot, out)
+
+        return emit
+
+    def compile_bias(self, b: Builder) -> Any:
+        """Compiled twin of :meth:`bias` (gravity included): ``emit(q, q_dot, q_ddot, out)`` (n_q rows)."""
+        g, n = self.pack(b), self.n_joints
+        f = b.scratch(_kernel.frames_rows(n))
+        s = b.scratch(9 * n)
+
+        def emit(q: Any, q_dot: Any, q_ddot: Any, out: Any) -> None:
+            b.call(_kernel.frames, q, g, n, f)
+            b.call(_kernel.rnea, q, f, g, n, q_dot, q_ddot, 1.0, s, out)
 
         return emit
 
@@ -631,7 +719,7 @@ class MobileManipulator:
     def potential_energy(self, q: np.ndarray) -> np.ndarray:
         r""":math:`g\sum_i m_i z_{c_i}` (J), shape (...,) (the platform stays at height 0)."""
         c = self.frames(q).c
-        return self.gravity * np.einsum("i,...i->...", self.arm.masses, c[..., :, 2])
+        return self.gravity * np.einsum("i,...i->...", self._links.masses, c[..., :, 2])
 
     def energy(self, q: np.ndarray, nu: np.ndarray) -> np.ndarray:
         """Total mechanical energy, kinetic plus potential (J), shape (...,)."""
@@ -647,8 +735,11 @@ class MobileManipulator:
         return np.sum(np.asarray(tau, dtype=float) * self.wheel_and_joint_speeds(nu), axis=-1)
 
     def friction_power(self, nu: np.ndarray) -> np.ndarray:
-        """Power dissipated by wheel friction (W), shape (...,)."""
-        return self.platform.friction_power(np.asarray(nu, dtype=float)[..., :2])
+        """Power dissipated by wheel and joint friction (W), shape (...,); never negative."""
+        nu = np.asarray(nu, dtype=float)
+        qd = nu[..., 2:]
+        Fj = self.joint_friction * qd + self.joint_coulomb * np.tanh(qd / self.joint_coulomb_width)
+        return self.platform.friction_power(nu[..., :2]) + np.sum(Fj * qd, axis=-1)
 
     def constraint_force(self, q: np.ndarray, nu: np.ndarray, tau: np.ndarray) -> np.ndarray:
         r"""Multiplier ``lam`` along the reduced motion: :math:`\lambda = A r/(AA^T)`, (...,).
