@@ -3,11 +3,13 @@ reduced form against the constrained (KKT) form, energy conservation and power b
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 import nonholo as nh
-from nonholo.manipulator import MobileManipulator, PlanarArm, SpatialArm
+from nonholo.manipulator import MobileManipulator, Payload, PlanarArm, SpatialArm
 
 
 def test_planar_forward_kinematics_by_hand(make_planar):
@@ -150,7 +152,11 @@ def test_energy_is_conserved_without_input(robot, rng, rk4):
 @pytest.mark.slow
 def test_power_balance_with_input_and_friction(make_planar, make_spatial, rng, rk4):
     """E(T) - E(0) equals the integral of input power minus friction power."""
-    for mm in (make_planar(3, friction=0.4), make_spatial(friction=0.4)):
+    loaded = dataclasses.replace(
+        make_planar(2, friction=0.2), joint_friction=0.3, joint_coulomb=(0.5, 0.2),
+        joint_coulomb_width=0.2, payload=Payload(1.5, (0.05, 0.02, 0.0), (0.0, 0.0, 0.01)),
+    )  # fmt: skip
+    for mm in (make_planar(3, friction=0.4), make_spatial(friction=0.4), loaded):
         q0, nu0 = _random_state(mm, rng, n=3)
         nq, nn = mm.n_q, mm.n_nu
         tau0 = rng.normal(size=(3, nn))
@@ -240,3 +246,33 @@ def test_bad_mobile_manipulators_are_refused():
         MobileManipulator(nh.Platform(nh.PlatformParams(mass=[1.0, 2.0])), arm)
     with pytest.raises(ValueError, match=r"inertias\[1\] = .*positive definite"):
         SpatialArm.from_dh([(0, 0, 0, 0)] * 2, [1, 1], [(0, 0, 0)] * 2, [(1, 1, 1), (1, 0, 1)])
+
+
+def test_a_point_payload_is_the_last_link_made_heavier(make_planar, rng):
+    """A point mass at the tool tip gives the planar arm whose last link has the merged
+    mass, centre and (parallel-axis) inertia: the same whole-body mass matrix and bias."""
+    mm = make_planar(2)
+    arm = mm.arm
+    m2, c2, I2, L2, mp = 1.2, 0.17, 0.03, 0.4, 0.8
+    m = m2 + mp
+    c = (m2 * c2 + mp * L2) / m
+    inertia = I2 + m2 * (c2 - c) ** 2 + mp * (L2 - c) ** 2
+    merged = PlanarArm(lengths=[0.5, L2], masses=[2.0, m], com=[0.22, c], inertias=[0.05, inertia])
+    heavy = dataclasses.replace(mm, arm=merged)
+    loaded = dataclasses.replace(mm, payload=Payload(mp))
+    assert loaded.arm is arm  # the user's arm is unchanged; the dynamics carries the load
+    q = rng.uniform(-2, 2, (6, mm.n_q))
+    nu = rng.uniform(-2, 2, (6, mm.n_nu))
+    for a, b in zip(loaded.reduced_dynamics(q, nu), heavy.reduced_dynamics(q, nu), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    assert not np.allclose(mm.reduced_mass_matrix(q), loaded.reduced_mass_matrix(q))
+
+
+def test_bad_payload_and_joint_friction_are_refused(make_planar):
+    mm = make_planar(2)
+    with pytest.raises(ValueError, match=r"payload mass = -1\.0: must be a finite number >= 0"):
+        Payload(-1.0)
+    with pytest.raises(ValueError, match=r"joint_friction = .*: must be finite and >= 0"):
+        dataclasses.replace(mm, joint_friction=(-0.1, 0.0))
+    with pytest.raises(ValueError, match=r"joint_coulomb_width = 0\.0: must be a finite number > 0"):
+        dataclasses.replace(mm, joint_coulomb_width=0.0)

@@ -306,3 +306,21 @@ def test_bad_spatial_joint_table_names_the_joint():
     data["arm"]["joints"][0]["length"] = 1.0
     with pytest.raises(ScenarioError, match=r"\[arm.joints\[0\]\] unknown key 'length'"):
         parse_scenario(data, "bad.toml")
+
+
+def test_payload_unknown_to_the_controller_and_joint_terms_are_parsed():
+    from nonholo.manipulator import DisturbedManipulator
+    from nonholo.scenario import parse_scenario
+
+    root = Path(__file__).resolve().parents[2]
+    data = tomllib.loads((root / "scenarios" / "mm_circle.toml").read_text())
+    data["arm"] |= {"joint_friction": 0.2, "joint_coulomb": [0.1, 0.3], "joint_torque_limit": 4.0}
+    data["payload"] = {"mass": 1.5, "com": [0.05, 0.0, 0.0], "known": False}
+    sc = parse_scenario(data, "mm.toml")
+    assert isinstance(sc.plant, DisturbedManipulator)
+    assert sc.plant.payload.mass == 1.5 and sc.controller.model.payload is None
+    np.testing.assert_array_equal(sc.plant.joint_coulomb, [0.1, 0.3])
+    np.testing.assert_array_equal(sc.controller.model.joint_friction, [0.2, 0.2])
+    data["payload"] = {"com": [0.0, 0.0, 0.0]}
+    with pytest.raises(ScenarioError, match=r"mm.toml: \[payload\] mass is required"):
+        parse_scenario(data, "mm.toml")

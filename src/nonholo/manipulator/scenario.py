@@ -12,7 +12,12 @@ and keys (defaults in brackets)::
                                  coms, inertias (required)
                       mount [[0, 0, 0]] ((x, y, yaw) or (x, y, z, roll, pitch, yaw)),
                       joint_limits [none] ([[lower, upper], ...] rad), initial [zeros]
-                      (joint angles at t = 0), gravity [9.81]
+                      (joint angles at t = 0), gravity [9.81], joint_friction [0] and
+                      joint_coulomb [0] (N m s/rad, N m; one or n values),
+                      joint_coulomb_width [0.1] (rad/s), joint_torque_limit [none] (N m)
+    [payload]         a load at the end effector: mass (required, kg), com [the tool point]
+                      (m, last link frame), inertia [[0, 0, 0]] (kg m^2), known [true]
+                      (false: the controller's model has no payload)
     [end_effector]    type (required): "circle" | "line" | "figure_eight" | "waypoints"
                         circle:       center [[0, 0, 0]], radius [0.2], period [4.0],
                                       phase [0.0], drift [[0, 0, 0]]
@@ -46,9 +51,10 @@ import numpy as np
 from nonholo._validation import show
 from nonholo.controllers.velocity_gain import VelocityGain
 from nonholo.exceptions import ScenarioError
-from nonholo.manipulator.arm import PlanarArm, SpatialArm
+from nonholo.manipulator.arm import Payload, PlanarArm, SpatialArm
 from nonholo.manipulator.controllers import DecentralizedTracking, WholeBodyIOL
 from nonholo.manipulator.model import MobileManipulator
+from nonholo.manipulator.nonideal import DisturbedManipulator
 from nonholo.manipulator.references import (
     EECircle,
     EEFigureEight,
@@ -69,8 +75,10 @@ _TABLES = (
     "controller",
     "initial",
     "simulation",
+    "payload",
 )
-_ARM_COMMON = ("type", "mount", "joint_limits", "initial", "gravity")
+_ARM_COMMON = ("type", "mount", "joint_limits", "initial", "gravity", *(
+    "joint_friction", "joint_coulomb", "joint_coulomb_width", "joint_torque_limit"))
 _ARM_KEYS = {
     "planar": ("lengths", "masses", "com", "inertias"),
     "spatial": ("joints", "tool"),
@@ -216,7 +224,26 @@ def parse(data: dict[str, Any], source: str = "<scenario>") -> ManipulatorScenar
     params = _platform_params(pr, None)
     platform = pr.build(Platform, params=params, model=model)
     arm, mount, ar, gravity, joints0 = _arm(source, data.get("arm"))
-    plant = ar.build(MobileManipulator, platform=platform, arm=arm, mount=mount, gravity=gravity)
+    terms = {k: ar.numbers(k) for k in ("joint_friction", "joint_coulomb", "joint_coulomb_width")
+             if k in ar.data}  # fmt: skip
+    payload, known = None, True
+    if "payload" in data:
+        yr = _Table(source, "payload", data["payload"], ("mass", "com", "inertia", "known"))
+        kw = {k: yr.numbers(k) for k in ("mass", "com", "inertia") if k in yr.data}
+        if "mass" not in kw:
+            yr.fail("[payload] mass is required (kg)")
+        payload = yr.build(Payload, **kw)
+        known = yr.boolean("known", True)
+    common = {"platform": platform, "arm": arm, "mount": mount, "gravity": gravity, **terms}
+    if "joint_torque_limit" in ar.data:
+        plant = ar.build(
+            DisturbedManipulator, **common, payload=payload,
+            joint_torque_limit=ar.numbers("joint_torque_limit"),
+        )  # fmt: skip
+    else:
+        plant = ar.build(MobileManipulator, **common, payload=payload)
+    # the controller's model: the plant's description, without the payload it does not know
+    model = ar.build(MobileManipulator, **common, payload=payload if known else None)
 
     if "end_effector" not in data:
         raise ScenarioError(f"{source}: [end_effector] table is required (with a type key)")
@@ -264,7 +291,7 @@ def parse(data: dict[str, Any], source: str = "<scenario>") -> ManipulatorScenar
         law = cr.build(VelocityGain, **law_keys)
         if "k4" in cr.data:
             kwargs["k4"] = cr.numbers("k4")
-        controller = cr.build(DecentralizedTracking, model=plant, kinematic=law, **kwargs)
+        controller = cr.build(DecentralizedTracking, model=model, kinematic=law, **kwargs)
     else:
         if "reference" in data:
             raise ScenarioError(
@@ -273,7 +300,7 @@ def parse(data: dict[str, Any], source: str = "<scenario>") -> ManipulatorScenar
             )
         if "weights" in cr.data:
             kwargs["weights"] = cr.numbers("weights")
-        controller = cr.build(WholeBodyIOL, model=plant, **kwargs)
+        controller = cr.build(WholeBodyIOL, model=model, **kwargs)
     reference = WholeBodyReference(ee_ref, base_ref)
 
     ir = _Reader(source, "initial", data.get("initial", {}), ("q", "V"))
