@@ -57,7 +57,8 @@ def _random_state(rng: np.random.Generator, n: int, nz: int = 0) -> dict[str, np
     )
     return {"q": q, "V": V, "z": rng.normal(0, 0.5, (n, nz)), "ref": ref,
             "tau": rng.uniform(-5, 5, (n, 2)), "V_dot": rng.uniform(-3, 3, (n, 2)),
-            "d": rng.uniform(-0.3, 0.3, n)}  # fmt: skip
+            "d": rng.uniform(-0.3, 0.3, n),
+            "arc": 4.0 * q[:, :1] + 4.0}  # fmt: skip  (arc lengths -4 .. 12 m: a path's ends)
 
 
 def _sample(ref: np.ndarray) -> RefSample:
@@ -112,6 +113,10 @@ def _forms(obj: Any, s: dict[str, np.ndarray], name: str) -> tuple[list[str], np
         s_, y, te, g = obj.frenet(s["q"][:, :2], s["q"][:, 2])
         out = np.column_stack([s_, y, te, g.curvature, g.curvature_rate])
         return ["q"], out, lambda b: _adapt(obj.compile_frenet(b), "frenet")
+    if name == "compile_evaluate":  # a path's geometry at the arc lengths s["arc"]
+        g = obj.evaluate(s["arc"][:, 0])
+        out = np.column_stack([g.point, g.heading, g.curvature, g.curvature_rate])
+        return ["arc"], out, lambda b: _adapt(obj.compile_evaluate(b), "frenet")
     if name == "compile_torque":  # a disturbance d(t); x is not read (q: a placeholder)
         out = np.broadcast_to(obj(t), (N, 2))
         return ["q"], out, lambda b: _adapt(obj.compile_torque(b), "torque")

@@ -633,7 +633,10 @@ def _reference_table(
     if sample is not None:  # the reference's compiled form fills the table
         from nonholo.kernels import compose
 
-        return compose.tabulator(uniq, lambda b: sample(b, uniq))(t), idx
+        try:
+            return compose.tabulator(uniq, lambda b: sample(b, uniq))(t), idx
+        except NotCompilable:  # a part of it has none (a user's path): sampled in numpy
+            pass
     table = np.empty((uniq.size, t.size, 9))
     block = 1 << 15  # times a sample call: its temporaries stay small beside the table
     for o, offset in enumerate(uniq):

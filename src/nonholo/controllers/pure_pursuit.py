@@ -60,13 +60,20 @@ References
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from nonholo._validation import set_positive_params, show
 from nonholo.controllers.base import KinematicController
+from nonholo.kernels.builder import REF_ROWS, Builder, NotCompilable, compiled_method
+from nonholo.kernels.jit import kernel
+from nonholo.kernels.mathlib import sincos
 from nonholo.references.base import Reference, RefSample
+from nonholo.references.circle import Circle
+from nonholo.references.figure_eight import FigureEight
+from nonholo.references.waypoints import Waypoints
 
 __all__ = ["PurePursuit"]
 
@@ -171,6 +178,57 @@ class PurePursuit(KinematicController):
         V_c = np.stack([v_c, kappa * v_c], axis=-1)
         return V_c, np.stack([v_c_dot, kappa_dot * v_c + kappa * v_c_dot], axis=-1)
 
+    # ---------------------------------------------------------------- compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> PurePursuit:
+        """A random reference (circle, figure eight or a finite spline) and per-robot gains."""
+        kind = (Circle, FigureEight, Waypoints)[int(rng.integers(3))]
+        return cls(kind.example(rng, n), rng.uniform(0.2, 1.5, n), rng.uniform(0.5, 2, n))
+
+    def _compile(self, b: Builder, com_offset: float | np.ndarray) -> tuple[int, int, Callable]:
+        """Packed ``(d, lookahead, k_along, duration)``, the goal rows (its time, then the
+        reference block of the cart's axle midpoint there) and the reference's emitter."""
+        sample = compiled_method(self.reference, "compile_sample", "sample")
+        if sample is None:
+            raise NotCompilable(
+                f"PurePursuit: reference {type(self.reference).__name__} has no compiled form"
+            )
+        emit_goal = sample(b, 0.0)  # the axle midpoint: offset 0, as goal() samples it
+        p = b.params(com_offset, self.lookahead, self.k_along, self.reference.duration)
+        return p, b.scratch(1 + REF_ROWS), emit_goal
+
+    def compile_command(
+        self, b: Builder, com_offset: float | np.ndarray
+    ) -> Callable[[str, int, int, int], None]:
+        """Compiled twin of :meth:`command`: ``emit(t, q, ref, out)`` writes ``V_c`` (2 rows).
+
+        The goal is the reference's own compiled form evaluated at ``t + lookahead`` in the
+        loop (:meth:`Builder.value`); a reference without one raises
+        :class:`~nonholo.kernels.builder.NotCompilable` (the numpy path runs).
+        """
+        p, g, emit_goal = self._compile(b, com_offset)
+
+        def emit(t: str, q: int, ref: int, out: int) -> None:
+            b.call(_pp_goal_time, t, p, g)
+            emit_goal(b.value(g), g + 1)
+            b.call(_pp_command, t, q, ref, p, g, out)
+
+        return emit
+
+    def compile_command_rate(
+        self, b: Builder, com_offset: float | np.ndarray
+    ) -> Callable[[str, int, int, int, int], None]:
+        """Compiled twin of :meth:`command_rate`: ``emit(t, q, V, ref, out)`` writes
+        ``(v_c, w_c, v_c_dot, w_c_dot)`` (4 rows); raises as :meth:`compile_command`."""
+        p, g, emit_goal = self._compile(b, com_offset)
+
+        def emit(t: str, q: int, V: int, ref: int, out: int) -> None:
+            b.call(_pp_goal_time, t, p, g)
+            emit_goal(b.value(g), g + 1)
+            b.call(_pp_command_rate, t, q, V, ref, p, g, out)
+
+        return emit
+
 
 def _u(th: np.ndarray) -> np.ndarray:
     return np.stack([np.cos(th), np.sin(th)], axis=-1)
@@ -178,3 +236,57 @@ def _u(th: np.ndarray) -> np.ndarray:
 
 def _n(th: np.ndarray) -> np.ndarray:
     return np.stack([-np.sin(th), np.cos(th)], axis=-1)
+
+
+# ---------------------------------------------------------------------- compiled form
+# Rows of PurePursuit._compile: com_offset, lookahead, k_along, the reference's duration; the
+# goal rows g: the goal's time, then the reference block there (offset 0: the axle midpoint).
+@kernel
+def _pp_goal_time(W, j, t, p, g):
+    """``goal``'s sample time ``min(t + lookahead, duration)`` of robot j into row g."""
+    W[g, j] = min(t + W[p + 1, j], W[p + 3, j])
+
+
+@kernel
+def _pp_geometry(W, j, t, q, ref, p, g):
+    """``PurePursuit._geometry`` of robot j: ``(cos th, sin th, g_dot, x_L, y_L, e1, e2)``."""
+    d = W[p, j]
+    c, s = sincos(W[q + 2, j])
+    px, py = W[q, j] - d * c, W[q + 1, j] - d * s  # axle midpoints
+    prx, pry = W[ref, j] - d * W[ref + 3, j], W[ref + 1, j] - d * W[ref + 4, j]
+    # the goal rests after a finite reference ends
+    speed = W[g + 6, j] if t + W[p + 1, j] < W[p + 3, j] else 0.0
+    gdx, gdy = speed * W[g + 4, j], speed * W[g + 5, j]
+    rx, ry = W[g + 1, j] - px, W[g + 2, j] - py
+    ex, ey = prx - px, pry - py
+    return c, s, gdx, gdy, c * rx + s * ry, -s * rx + c * ry, c * ex + s * ey, -s * ex + c * ey
+
+
+@kernel
+def _pp_command(W, j, t, q, ref, p, g, out):
+    """``PurePursuit.command`` of robot j."""
+    _, _, _, _, x_l, y_l, e1, _ = _pp_geometry(W, j, t, q, ref, p, g)
+    v_c = W[ref + 5, j] + W[p + 2, j] * e1
+    kappa = 2.0 * y_l / (x_l**2 + y_l**2)  # the arc through the goal (Coulter 1992)
+    W[out, j], W[out + 1, j] = v_c, kappa * v_c
+
+
+@kernel
+def _pp_command_rate(W, j, t, q, V, ref, p, g, out):
+    """``PurePursuit.command_rate`` of robot j: ``V_c`` and its exact derivative."""
+    c, s, gdx, gdy, x_l, y_l, e1, e2 = _pp_geometry(W, j, t, q, ref, p, g)
+    v, w = W[V, j], W[V + 1, j]
+    rdx, rdy = gdx - v * c, gdy - v * s  # the axle midpoint moves along its heading
+    x_l_dot = w * y_l + (c * rdx + s * rdy)
+    y_l_dot = -w * x_l + (-s * rdx + c * rdy)
+    l2 = x_l**2 + y_l**2
+    l2_dot = 2.0 * (x_l * x_l_dot + y_l * y_l_dot)
+    kappa = 2.0 * y_l / l2
+    kappa_dot = 2.0 * y_l_dot / l2 - 2.0 * y_l * l2_dot / l2**2
+    c3, _ = sincos(W[ref + 2, j] - W[q + 2, j])
+    e1_dot = w * e2 + W[ref + 5, j] * c3 - v  # Eq. (13), row 1
+    k = W[p + 2, j]
+    v_c = W[ref + 5, j] + k * e1
+    v_c_dot = W[ref + 7, j] + k * e1_dot
+    W[out, j], W[out + 1, j] = v_c, kappa * v_c
+    W[out + 2, j], W[out + 3, j] = v_c_dot, kappa_dot * v_c + kappa * v_c_dot

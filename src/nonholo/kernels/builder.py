@@ -77,6 +77,17 @@ class Builder:
         self.next_row += k
         return first
 
+    @staticmethod
+    def value(row: Any) -> str:
+        """Robot j's value in ``row``, as an emitter's argument (``W[row, j]``).
+
+        What a component passes another's emitter in place of the loop's time ``t`` to call
+        it at a time of its own: a law that reads its reference ahead computes the time into
+        a scratch row and calls the reference's :meth:`compile_sample` emitter with
+        ``value(row)`` (``PurePursuit``; a horizon of samples is as many such calls).
+        """
+        return f"W[{row}, j]"
+
     def call(self, fn: Callable[..., Any], *args: int | str) -> None:
         """Emit ``fn(W, j, *args)`` for robot j.
 

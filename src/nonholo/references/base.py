@@ -8,6 +8,7 @@ Eq. (11), ``q_r' = S(q_r) V_r``, exactly.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import ClassVar
@@ -15,8 +16,18 @@ from typing import ClassVar
 import numpy as np
 
 from nonholo._validation import show
+from nonholo.kernels.jit import kernel
+from nonholo.kernels.mathlib import sincos
 
-__all__ = ["RefSample", "Reference", "flat_output_velocity", "offset_point", "sample_for"]
+__all__ = [
+    "RefSample",
+    "Reference",
+    "flat_output_velocity",
+    "flat_output_velocity_kernel",
+    "offset_point",
+    "sample_for",
+    "write_block",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,6 +83,29 @@ def flat_output_velocity(
     v_dot = dot / v
     w_dot = (xd * yddd - yd * xddd) / v2 - 2 * cross * dot / v2**2
     return np.stack([v, w], axis=-1), np.stack([v_dot, w_dot], axis=-1)
+
+
+@kernel
+def flat_output_velocity_kernel(xd, yd, xdd, ydd, xddd, yddd):
+    """:func:`flat_output_velocity` of one time: ``(v, w, v_dot, w_dot)``, by the same formulas."""
+    v2 = xd**2 + yd**2
+    cross = xd * ydd - yd * xdd
+    dot = xd * xdd + yd * ydd
+    v = math.sqrt(v2)
+    return v, cross / v2, dot / v, (xd * yddd - yd * xddd) / v2 - 2 * cross * dot / v2**2
+
+
+@kernel
+def write_block(W, j, out, px, py, th, d, v, w, v_dot, w_dot):
+    """Robot j's reference block at row ``out`` (the rows of ``kernels.builder.REF_X ..``).
+
+    From the axle midpoint ``(px, py)``, the heading ``th`` and the tracked point's offset
+    ``d``: :func:`offset_point`, the heading's cosine and sine, ``V_r`` and ``dV_r``.
+    """
+    c, s = sincos(th)
+    W[out, j], W[out + 1, j], W[out + 2, j] = px + d * c, py + d * s, th  # offset_point
+    W[out + 3, j], W[out + 4, j] = c, s
+    W[out + 5, j], W[out + 6, j], W[out + 7, j], W[out + 8, j] = v, w, v_dot, w_dot
 
 
 def offset_point(p0: np.ndarray, theta: np.ndarray, com_offset: float | np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ from nonholo._validation import as_param, check_param, check_vector
 from nonholo.kernels.builder import Builder
 from nonholo.kernels.jit import kernel
 from nonholo.kernels.mathlib import sincos
-from nonholo.references.base import Reference, RefSample, offset_point
+from nonholo.references.base import Reference, RefSample, offset_point, write_block
 
 __all__ = ["Circle", "Line"]
 
@@ -74,10 +74,7 @@ def _constant_velocity_kernel(W, j, t, p, out):
     c_mid, s_mid = sincos(mid)
     px = p0x + chord * c_mid
     py = p0y + chord * s_mid
-    c, s = sincos(th)
-    W[out, j], W[out + 1, j], W[out + 2, j] = px + d * c, py + d * s, th  # offset_point
-    W[out + 3, j], W[out + 4, j] = c, s
-    W[out + 5, j], W[out + 6, j], W[out + 7, j], W[out + 8, j] = v, omega, 0.0, 0.0
+    write_block(W, j, out, px, py, th, d, v, omega, 0.0, 0.0)
 
 
 @dataclass(frozen=True)

@@ -2,12 +2,25 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from nonholo._validation import as_param, check_param, check_vector
-from nonholo.references.base import Reference, RefSample, flat_output_velocity, offset_point
+from nonholo.kernels.builder import Builder
+from nonholo.kernels.jit import kernel
+from nonholo.kernels.mathlib import sincos
+from nonholo.references.base import (
+    Reference,
+    RefSample,
+    flat_output_velocity,
+    flat_output_velocity_kernel,
+    offset_point,
+    write_block,
+)
 
 __all__ = ["FigureEight"]
 
@@ -66,3 +79,31 @@ class FigureEight(Reference):
         th = np.mod(np.arctan2(yd, xd) + 1.5 * np.pi, 2 * np.pi) - 1.5 * np.pi
         q_r = offset_point(np.stack([x, y], axis=-1), th, com_offset)
         return RefSample(q_r, V_r, dV_r)
+
+    def compile_sample(self, b: Builder, com_offset: Any) -> Callable[[str, int], None]:
+        """Compiled twin of :meth:`sample`: ``emit(t, out)`` writes the reference block."""
+        p = b.params(self.amplitude, 2 * np.pi / self.period, *self.center, com_offset)
+
+        def emit(t: str, out: int) -> None:
+            b.call(_figure_eight_kernel, t, p, out)
+
+        return emit
+
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> FigureEight:
+        """A random figure eight, for the form tests."""
+        return cls(float(rng.uniform(0.5, 3)), float(rng.uniform(5, 30)), tuple(rng.uniform(-2, 2, 2)))
+
+
+@kernel
+def _figure_eight_kernel(W, j, t, p, out):
+    """:meth:`FigureEight.sample` of robot j at time t (rows of p: a, 2 pi / T, centre, d)."""
+    a, Om, cx, cy, d = W[p, j], W[p + 1, j], W[p + 2, j], W[p + 3, j], W[p + 4, j]
+    c1, s1 = sincos(Om * t)
+    c2, s2 = sincos(2 * Om * t)
+    xd, yd = a * Om * c1, a * Om * c2
+    v, w, v_dot, w_dot = flat_output_velocity_kernel(  # Eq. (11)
+        xd, yd, -a * Om**2 * s1, -2 * a * Om**2 * s2, -a * Om**3 * c1, -4 * a * Om**3 * c2
+    )
+    th = (math.atan2(yd, xd) + 1.5 * np.pi) % (2 * np.pi) - 1.5 * np.pi  # the branch cut
+    write_block(W, j, out, cx + a * s1, cy + 0.5 * a * s2, th, d, v, w, v_dot, w_dot)

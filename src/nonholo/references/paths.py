@@ -32,11 +32,18 @@ from typing import Any, ClassVar
 import numpy as np
 
 from nonholo._validation import as_param, check_param, check_vector, show
-from nonholo.kernels.builder import Builder
+from nonholo.kernels.builder import Builder, NotCompilable, compiled_method
 from nonholo.kernels.jit import kernel
 from nonholo.kernels.mathlib import sincos
-from nonholo.references.base import Reference, RefSample, offset_point
-from nonholo.references.waypoints import Waypoints
+from nonholo.references.base import Reference, RefSample, offset_point, write_block
+from nonholo.references.waypoints import (
+    Waypoints,
+    _bisect_right,
+    _interp,
+    _spline_derivatives,
+    _spline_sample,
+    example_points,
+)
 from nonholo.tracking import wrap_angle, wrap_angle_kernel
 
 __all__ = [
@@ -240,13 +247,26 @@ class LinePath(Path):
         ``emit(pose, out)``: from the pose ``(x, y, theta)`` at ``pose``, writes ``s, y,
         theta_e``, the curvature and its rate (5 rows at ``out``).
         """
-        c, s = self.tangent
-        p = b.params(self.start[0], self.start[1], c, s, self.angle)
+        p = self._pack(b)
 
         def emit(pose: int, out: int) -> None:
             b.call(_line_frenet, pose, p, out)
 
         return emit
+
+    def compile_evaluate(self, b: Builder) -> Callable[[int, int], None]:
+        """Compiled twin of :meth:`evaluate`: ``emit(s, out)`` writes the point, heading,
+        curvature and its rate (5 rows at ``out``) at the arc length in row ``s``."""
+        p = self._pack(b)
+
+        def emit(s: int, out: int) -> None:
+            b.call(_line_evaluate, s, p, out)
+
+        return emit
+
+    def _pack(self, b: Builder) -> int:
+        c, s = self.tangent
+        return b.params(self.start[0], self.start[1], c, s, self.angle)
 
 
 # ---------------------------------------------------------------------- circle
@@ -342,12 +362,25 @@ class CirclePath(Path):
     def compile_frenet(self, b: Builder) -> Callable[[int, int], None]:
         """Compiled twin of :meth:`frenet` (by :meth:`project` without a guess and
         :meth:`evaluate`): ``emit(pose, out)`` as :meth:`LinePath.compile_frenet`."""
-        p = b.params(self.center[0], self.center[1], self.radius, self.start_angle, self.direction)
+        p = self._pack(b)
 
         def emit(pose: int, out: int) -> None:
             b.call(_circle_frenet, pose, p, out)
 
         return emit
+
+    def compile_evaluate(self, b: Builder) -> Callable[[int, int], None]:
+        """Compiled twin of :meth:`evaluate`: ``emit(s, out)`` as
+        :meth:`LinePath.compile_evaluate`."""
+        p = self._pack(b)
+
+        def emit(s: int, out: int) -> None:
+            b.call(_circle_evaluate, s, p, out)
+
+        return emit
+
+    def _pack(self, b: Builder) -> int:
+        return b.params(self.center[0], self.center[1], self.radius, self.start_angle, self.direction)
 
 
 # ---------------------------------------------------------------------- spline
@@ -648,45 +681,43 @@ class SplinePath(Path):
     @classmethod
     def example(cls, rng: np.random.Generator, n: int) -> SplinePath:
         """A small random spline (4-5 waypoints marching right), for the form tests."""
-        m = int(rng.integers(4, 6))
-        x = np.cumsum(rng.uniform(1.0, 2.0, m)) - 4.0
-        return cls(tuple(zip(x.tolist(), rng.uniform(-1.5, 1.5, m).tolist(), strict=True)))
+        return cls(example_points(rng))
 
     def spline_tables(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(breaks, coef)``: the position spline as a piecewise quintic for the kernels.
-
-        ``breaks`` are the spline's distinct knots; on ``[breaks[i], breaks[i + 1])`` the
-        position is ``sum_m coef[i, m] (t - breaks[i])**m`` (coef (n, 6, 2): the Taylor
-        coefficients of the B-spline at the interval's start), what the B-spline is exactly.
-        """
-        pos = self._tab.ref._spline[0]
-        breaks = np.unique(pos.t)
-        coef = np.array(
-            [[pos(x, nu=m) / math.factorial(m) for m in range(6)] for x in breaks[:-1]]
-        )
-        return breaks, coef
+        """``(breaks, coef)`` of the curve: :meth:`Waypoints.spline_tables` of its speed-1 timing."""
+        return self._tab.ref.spline_tables()
 
     def compile_frenet(self, b: Builder) -> Callable[[int, int], None]:
         """Compiled twin of :meth:`frenet` without ``s_guess`` (the global search of
         :meth:`project`, then :meth:`closest`): ``emit(pose, out)`` as
         :meth:`LinePath.compile_frenet`. The tables are shared arrays (:func:`_spline_frenet`).
         """
-        tab, ref = self._tab, self._tab.ref
-        breaks, coef = self.spline_tables()
-        ends = np.array(
-            [tab.T, self.length, *tab.p0, *tab.pL, *tab.T0, *tab.TL, tab.th0, tab.thL],
-            dtype=float,
-        )
-        names = (
-            b.array(tab.t), b.array(tab.s), b.array(tab.p[:, 0]), b.array(tab.p[:, 1]),
-            b.array(breaks), b.array(coef.ravel()), b.array(ref._grid),
-            b.array(ref._heading_grid), b.array(ends),
-        )  # fmt: skip
+        tab = self._tab
+        names = (b.array(tab.t), b.array(tab.s), b.array(tab.p[:, 0]), b.array(tab.p[:, 1]))
+        names += (*tab.ref.spline_arrays(b), self._ends(b))
 
         def emit(pose: int, out: int) -> None:
             b.call(_spline_frenet, pose, out, *names)
 
         return emit
+
+    def compile_evaluate(self, b: Builder) -> Callable[[int, int], None]:
+        """Compiled twin of :meth:`evaluate`: ``emit(s, out)`` as
+        :meth:`LinePath.compile_evaluate` (the arc length inverted by Newton's method as in
+        :meth:`_param`, per point)."""
+        tab = self._tab
+        names = (b.array(tab.t), b.array(tab.s), *tab.ref.spline_arrays(b), self._ends(b))
+
+        def emit(s: int, out: int) -> None:
+            b.call(_spline_evaluate, s, out, *names)
+
+        return emit
+
+    def _ends(self, b: Builder) -> str:
+        """The kernels' ``ends``: T, length, p0, pL, T0, TL, th0, thL (a shared array)."""
+        tab = self._tab
+        ends = [tab.T, self.length, *tab.p0, *tab.pL, *tab.T0, *tab.TL, tab.th0, tab.thL]
+        return b.array(np.array(ends, dtype=float))
 
 
 def _length(name: str, value: Any) -> float:
@@ -767,6 +798,32 @@ class PathReference(Reference):
         V_r = np.stack([np.full_like(t, u), u * g.curvature], axis=-1)  # Eq. (11)
         dV_r = np.stack([np.zeros_like(t), u**2 * g.curvature_rate], axis=-1)
         return RefSample(q_r, V_r, dV_r)
+
+    def compile_sample(self, b: Builder, com_offset: Any) -> Callable[[str, int], None]:
+        """Compiled twin of :meth:`sample`: ``emit(t, out)`` writes the reference block.
+
+        Raises :class:`~nonholo.kernels.builder.NotCompilable` for a path without a compiled
+        :meth:`Path.evaluate` (the reference is then sampled in numpy).
+        """
+        evaluate = compiled_method(self.path, "compile_evaluate", "evaluate")
+        if evaluate is None:
+            raise NotCompilable(f"path {type(self.path).__name__} has no compiled form")
+        emit_path = evaluate(b)
+        p = b.params(self.speed, com_offset)
+        s = b.scratch(6)  # the arc length, then the path's geometry there
+
+        def emit(t: str, out: int) -> None:
+            b.call(_arc_at_time, t, p, s)
+            emit_path(s, s + 1)
+            b.call(_path_reference_block, s + 1, p, out)
+
+        return emit
+
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> PathReference:
+        """A random line, circle or spline at a random speed, for the form tests."""
+        kind = (LinePath, CirclePath, SplinePath)[int(rng.integers(3))]
+        return cls(kind.example(rng, n), float(rng.uniform(0.5, 2.0)))
 
 
 # ---------------------------------------------------------------------- factory
@@ -872,6 +929,14 @@ def _frenet_at(W, j, pose, out, px, py, hp, kappa, kappa_s, s):
 
 
 @kernel
+def _line_evaluate(W, j, s_row, p, out):
+    """``LinePath.evaluate`` at robot j's arc length in row ``s_row`` (rows of p as below)."""
+    s = W[s_row, j]
+    W[out, j], W[out + 1, j] = W[p, j] + s * W[p + 2, j], W[p + 1, j] + s * W[p + 3, j]
+    W[out + 2, j], W[out + 3, j], W[out + 4, j] = W[p + 4, j], 0.0, 0.0
+
+
+@kernel
 def _line_frenet(W, j, pose, p, out):
     """``LinePath.frenet`` of robot j (rows of p: start x, y, cos, sin of the angle, angle)."""
     x0, y0, c, sn = W[p, j], W[p + 1, j], W[p + 2, j], W[p + 3, j]
@@ -886,74 +951,25 @@ def _circle_frenet(W, j, pose, p, out):
     cx, cy, R, phi0, dr = W[p, j], W[p + 1, j], W[p + 2, j], W[p + 3, j], W[p + 4, j]
     u = dr * (math.atan2(W[pose + 1, j] - cy, W[pose, j] - cx) - phi0)
     s = R * (u % (2 * np.pi))  # project, no guess
-    phi = phi0 + dr * s / R  # evaluate
+    x, y, hp, kappa = _circle_at(s, cx, cy, R, phi0, dr)
+    _frenet_at(W, j, pose, out, x, y, hp, kappa, 0.0, s)
+
+
+@kernel
+def _circle_at(s, cx, cy, R, phi0, dr):
+    """``CirclePath.evaluate`` at s: point, heading and curvature."""
+    phi = phi0 + dr * s / R
     c, sn = sincos(phi)
-    _frenet_at(W, j, pose, out, cx + R * c, cy + R * sn, phi + dr * np.pi / 2, dr / R, 0.0, s)
+    return cx + R * c, cy + R * sn, phi + dr * np.pi / 2, dr / R
 
 
 @kernel
-def _bisect_right(a, x):
-    """``np.searchsorted(a, x, side="right")`` of one value (a sorted)."""
-    lo, hi = 0, a.shape[0]
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if x < a[mid]:
-            hi = mid
-        else:
-            lo = mid + 1
-    return lo
-
-
-@kernel
-def _interp(x, xp, fp):
-    """``np.interp(x, xp, fp)`` of one value."""
-    n = xp.shape[0]
-    if x <= xp[0]:
-        return fp[0]
-    if x >= xp[n - 1]:
-        return fp[n - 1]
-    k = _bisect_right(xp, x) - 1
-    slope = (fp[k + 1] - fp[k]) / (xp[k + 1] - xp[k])
-    return slope * (x - xp[k]) + fp[k]
-
-
-@kernel
-def _spline_derivatives(t, breaks, coef):
-    """The position spline and its first three derivatives at t (Horner on the piece)."""
-    n = breaks.shape[0] - 1
-    i = min(max(_bisect_right(breaks, t) - 1, 0), n - 1)
-    h = t - breaks[i]
-    out0 = out1 = out2 = out3 = 0.0
-    x = y = xd = yd = xdd = ydd = xddd = yddd = 0.0
-    for dim in range(2):
-        base = i * 12 + dim
-        c0, c1, c2 = coef[base], coef[base + 2], coef[base + 4]
-        c3, c4, c5 = coef[base + 6], coef[base + 8], coef[base + 10]
-        out0 = c0 + h * (c1 + h * (c2 + h * (c3 + h * (c4 + h * c5))))
-        out1 = c1 + h * (2.0 * c2 + h * (3.0 * c3 + h * (4.0 * c4 + h * 5.0 * c5)))
-        out2 = 2.0 * c2 + h * (6.0 * c3 + h * (12.0 * c4 + h * 20.0 * c5))
-        out3 = 6.0 * c3 + h * (24.0 * c4 + h * 60.0 * c5)
-        if dim == 0:
-            x, xd, xdd, xddd = out0, out1, out2, out3
-        else:
-            y, yd, ydd, yddd = out0, out1, out2, out3
-    return x, y, xd, yd, xdd, ydd, xddd, yddd
-
-
-@kernel
-def _spline_sample(t, breaks, coef, hgrid, hval):
-    """``Waypoints.sample`` (axle midpoint) at t: ``(x, y, th, v, w, v_dot, w_dot)``."""
-    x, y, xd, yd, xdd, ydd, xddd, yddd = _spline_derivatives(t, breaks, coef)
-    v2 = xd**2 + yd**2  # flat_output_velocity, Eq. (11)
-    cross = xd * ydd - yd * xdd
-    dot = xd * xdd + yd * ydd
-    v = math.sqrt(v2)
-    w = cross / v2
-    v_dot = dot / v
-    w_dot = (xd * yddd - yd * xddd) / v2 - 2 * cross * dot / v2**2
-    th_grid = _interp(t, hgrid, hval)  # the dense unwrapped grid fixes the branch
-    th = th_grid + wrap_angle_kernel(math.atan2(yd, xd) - th_grid)
-    return x, y, th, v, w, v_dot, w_dot
+def _circle_evaluate(W, j, s_row, p, out):
+    """``CirclePath.evaluate`` at robot j's arc length in row ``s_row``."""
+    x, y, hp, kappa = _circle_at(
+        W[s_row, j], W[p, j], W[p + 1, j], W[p + 2, j], W[p + 3, j], W[p + 4, j]
+    )
+    W[out, j], W[out + 1, j], W[out + 2, j], W[out + 3, j], W[out + 4, j] = x, y, hp, kappa, 0.0
 
 
 @kernel
@@ -1062,14 +1078,62 @@ def _spline_frenet(W, j, pose, out, t_tab, s_tab, px, py, breaks, coef, hgrid, h
     t_out = 0.0 if s_out == 0.0 else T if s_out == L else t_out
     # closest: _sample_at(s, t) with t = 0 on the rays
     t_out = 0.0 if math.isnan(t_out) else t_out
-    x, y, th, v, w, v_dot, w_dot = _spline_sample(
-        min(max(t_out, 0.0), T), breaks, coef, hgrid, hval
-    )
+    x, y, th, kappa, kappa_s = _spline_at(s_out, t_out, breaks, coef, hgrid, hval, ends)
+    _frenet_at(W, j, pose, out, x, y, th, kappa, kappa_s, s_out)
+
+
+@kernel
+def _spline_at(s, t, breaks, coef, hgrid, hval, ends):
+    """``SplinePath._sample_at`` of one arc length s with its spline parameter t:
+    ``(x, y, heading, kappa, kappa_s)``, on the straight extensions outside the path."""
+    T, L = ends[0], ends[1]
+    x, y, th, v, w, v_dot, w_dot = _spline_sample(min(max(t, 0.0), T), breaks, coef, hgrid, hval)
     kappa = w / v
     kappa_s = (w_dot * v - w * v_dot) / v**3
-    if s_out < 0:
-        x, y, th, kappa, kappa_s = p0x + s_out * T0x, p0y + s_out * T0y, ends[10], 0.0, 0.0
-    elif s_out > L:
-        x, y = pLx + (s_out - L) * TLx, pLy + (s_out - L) * TLy
+    if s < 0:
+        x, y, th, kappa, kappa_s = ends[2] + s * ends[6], ends[3] + s * ends[7], ends[10], 0.0, 0.0
+    elif s > L:
+        x, y = ends[4] + (s - L) * ends[8], ends[5] + (s - L) * ends[9]
         th, kappa, kappa_s = ends[11], 0.0, 0.0
-    _frenet_at(W, j, pose, out, x, y, th, kappa, kappa_s, s_out)
+    return x, y, th, kappa, kappa_s
+
+
+@kernel
+def _spline_param(s, t_tab, s_tab, breaks, coef, T, L):
+    """``SplinePath._param`` of one arc length: Newton on ``s(t) - s`` from the table.
+
+    It stops on its own convergence (the numpy form on the batch's, see _spline_refine).
+    """
+    t = _interp(s, s_tab, t_tab)
+    tol = 1e-14 * max(1.0, L)
+    for _ in range(_MAX_ITER):
+        r = _spline_arc(t, t_tab, s_tab, breaks, coef) - s
+        t_new = min(max(t - r / _spline_speed(t, breaks, coef), 0.0), T)
+        done = abs(t_new - t) <= tol
+        t = t_new
+        if done:
+            break
+    return t
+
+
+@kernel
+def _spline_evaluate(W, j, s_row, out, t_tab, s_tab, breaks, coef, hgrid, hval, ends):
+    """``SplinePath.evaluate`` at robot j's arc length in row ``s_row`` (5 rows at out)."""
+    s = W[s_row, j]
+    t = _spline_param(min(max(s, 0.0), ends[1]), t_tab, s_tab, breaks, coef, ends[0], ends[1])
+    x, y, th, kappa, kappa_s = _spline_at(s, t, breaks, coef, hgrid, hval, ends)
+    W[out, j], W[out + 1, j], W[out + 2, j], W[out + 3, j], W[out + 4, j] = x, y, th, kappa, kappa_s
+
+
+@kernel
+def _arc_at_time(W, j, t, p, out):
+    """``PathReference``: the nominal cart's arc length ``s = speed * t`` into row out."""
+    W[out, j] = W[p, j] * t
+
+
+@kernel
+def _path_reference_block(W, j, g, p, out):
+    """``PathReference.sample`` from the path's geometry at row g (rows of p: speed, d)."""
+    u, d = W[p, j], W[p + 1, j]
+    kappa, kappa_s = W[g + 3, j], W[g + 4, j]
+    write_block(W, j, out, W[g, j], W[g + 1, j], W[g + 2, j], d, u, u * kappa, 0.0, u**2 * kappa_s)

@@ -7,12 +7,16 @@ the posture-stabilising laws do.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from nonholo._validation import check_vector
-from nonholo.references.base import Reference, RefSample
+from nonholo.kernels.builder import Builder
+from nonholo.kernels.jit import kernel
+from nonholo.references.base import Reference, RefSample, write_block
 
 __all__ = ["Pose"]
 
@@ -46,3 +50,24 @@ class Pose(Reference):
         q_r = np.broadcast_to(np.array(self.pose), (*shape, 3)).copy()
         zeros = np.zeros((*shape, 2))
         return RefSample(q_r, zeros, zeros.copy())
+
+    def compile_sample(self, b: Builder, com_offset: Any) -> Callable[[str, int], None]:
+        """Compiled twin of :meth:`sample`: ``emit(t, out)`` writes the goal's block (the
+        offset does not move it)."""
+        p = b.params(*self.pose)
+
+        def emit(t: str, out: int) -> None:
+            b.call(_pose_kernel, p, out)
+
+        return emit
+
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> Pose:
+        """A random goal, for the form tests."""
+        return cls(tuple(rng.uniform(-2, 2, 3)))
+
+
+@kernel
+def _pose_kernel(W, j, p, out):
+    """:meth:`Pose.sample` of robot j: the goal (rows of p: x, y, theta), at rest."""
+    write_block(W, j, out, W[p, j], W[p + 1, j], W[p + 2, j], 0.0, 0.0, 0.0, 0.0, 0.0)

@@ -11,15 +11,26 @@ Parameters: ``points`` (waypoints, m) and ``speed`` (nominal speed, m/s). Output
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.interpolate import BSpline, make_interp_spline
 
 from nonholo._validation import as_param, check_param, show
-from nonholo.references.base import Reference, RefSample, flat_output_velocity, offset_point
-from nonholo.tracking import wrap_angle
+from nonholo.kernels.builder import Builder
+from nonholo.kernels.jit import kernel
+from nonholo.references.base import (
+    Reference,
+    RefSample,
+    flat_output_velocity,
+    flat_output_velocity_kernel,
+    offset_point,
+    write_block,
+)
+from nonholo.tracking import wrap_angle, wrap_angle_kernel
 
 __all__ = ["Waypoints"]
 
@@ -228,6 +239,53 @@ class Waypoints(Reference):
         return RefSample(q_r, V_r, dV_r)
 
 
+    # -- compiled form
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> Waypoints:
+        """A small random spline (4-5 waypoints marching right) at a random speed."""
+        return cls(example_points(rng), float(rng.uniform(0.5, 2.0)))
+
+    def spline_tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(breaks, coef)``: the position spline as a piecewise quintic for the kernels.
+
+        ``breaks`` are the spline's distinct knots; on ``[breaks[i], breaks[i + 1])`` the
+        position is ``sum_m coef[i, m] (t - breaks[i])**m`` (coef (n, 6, 2): the Taylor
+        coefficients of the B-spline at the interval's start), what the B-spline is exactly.
+        """
+        pos = self._spline[0]
+        breaks = np.unique(pos.t)
+        coef = np.array(
+            [[pos(x, nu=m) / math.factorial(m) for m in range(6)] for x in breaks[:-1]]
+        )
+        return breaks, coef
+
+    def spline_arrays(self, b: Builder) -> tuple[str, str, str, str]:
+        """The names of ``breaks, coef`` and the heading grid in the loop (shared arrays)."""
+        breaks, coef = self.spline_tables()
+        return (
+            b.array(breaks), b.array(coef.ravel()), b.array(self._grid),
+            b.array(self._heading_grid),
+        )  # fmt: skip
+
+    def compile_sample(self, b: Builder, com_offset: Any) -> Callable[[str, int], None]:
+        """Compiled twin of :meth:`sample`: ``emit(t, out)`` writes the reference block (the
+        spline's tables are shared arrays, :meth:`spline_arrays`)."""
+        p = b.params(com_offset)
+        names = self.spline_arrays(b)
+
+        def emit(t: str, out: int) -> None:
+            b.call(_waypoints_kernel, t, p, out, *names)
+
+        return emit
+
+
+def example_points(rng: np.random.Generator) -> tuple[tuple[float, float], ...]:
+    """4 or 5 random waypoints marching right (x steps of 1 to 2 m), for the form tests."""
+    m = int(rng.integers(4, 6))
+    x = np.cumsum(rng.uniform(1.0, 2.0, m)) - 4.0
+    return tuple(zip(x.tolist(), rng.uniform(-1.5, 1.5, m).tolist(), strict=True))
+
+
 def _check_points(points: Sequence[Sequence[float]] | np.ndarray) -> np.ndarray:
     """Return ``points`` as a finite (M, 2) float array, M >= 2, with no zero-length chord."""
     try:
@@ -255,3 +313,70 @@ def _check_points(points: Sequence[Sequence[float]] | np.ndarray) -> np.ndarray:
             "has no direction and no time)"
         )
     return p
+
+
+# ---------------------------------------------------------------------- compiled form
+@kernel
+def _bisect_right(a, x):
+    """``np.searchsorted(a, x, side="right")`` of one value (a sorted)."""
+    lo, hi = 0, a.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if x < a[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+@kernel
+def _interp(x, xp, fp):
+    """``np.interp(x, xp, fp)`` of one value."""
+    n = xp.shape[0]
+    if x <= xp[0]:
+        return fp[0]
+    if x >= xp[n - 1]:
+        return fp[n - 1]
+    k = _bisect_right(xp, x) - 1
+    slope = (fp[k + 1] - fp[k]) / (xp[k + 1] - xp[k])
+    return slope * (x - xp[k]) + fp[k]
+
+
+@kernel
+def _spline_derivatives(t, breaks, coef):
+    """The position spline and its first three derivatives at t (Horner on the piece)."""
+    n = breaks.shape[0] - 1
+    i = min(max(_bisect_right(breaks, t) - 1, 0), n - 1)
+    h = t - breaks[i]
+    out0 = out1 = out2 = out3 = 0.0
+    x = y = xd = yd = xdd = ydd = xddd = yddd = 0.0
+    for dim in range(2):
+        base = i * 12 + dim
+        c0, c1, c2 = coef[base], coef[base + 2], coef[base + 4]
+        c3, c4, c5 = coef[base + 6], coef[base + 8], coef[base + 10]
+        out0 = c0 + h * (c1 + h * (c2 + h * (c3 + h * (c4 + h * c5))))
+        out1 = c1 + h * (2.0 * c2 + h * (3.0 * c3 + h * (4.0 * c4 + h * 5.0 * c5)))
+        out2 = 2.0 * c2 + h * (6.0 * c3 + h * (12.0 * c4 + h * 20.0 * c5))
+        out3 = 6.0 * c3 + h * (24.0 * c4 + h * 60.0 * c5)
+        if dim == 0:
+            x, xd, xdd, xddd = out0, out1, out2, out3
+        else:
+            y, yd, ydd, yddd = out0, out1, out2, out3
+    return x, y, xd, yd, xdd, ydd, xddd, yddd
+
+
+@kernel
+def _spline_sample(t, breaks, coef, hgrid, hval):
+    """``Waypoints.sample`` (axle midpoint) at t: ``(x, y, th, v, w, v_dot, w_dot)``."""
+    x, y, xd, yd, xdd, ydd, xddd, yddd = _spline_derivatives(t, breaks, coef)
+    v, w, v_dot, w_dot = flat_output_velocity_kernel(xd, yd, xdd, ydd, xddd, yddd)  # Eq. (11)
+    th_grid = _interp(t, hgrid, hval)  # the dense unwrapped grid fixes the branch
+    th = th_grid + wrap_angle_kernel(math.atan2(yd, xd) - th_grid)
+    return x, y, th, v, w, v_dot, w_dot
+
+
+@kernel
+def _waypoints_kernel(W, j, t, p, out, breaks, coef, hgrid, hval):
+    """:meth:`Waypoints.sample` of robot j at time t (row p: the tracked point's offset)."""
+    x, y, th, v, w, v_dot, w_dot = _spline_sample(t, breaks, coef, hgrid, hval)
+    write_block(W, j, out, x, y, th, W[p, j], v, w, v_dot, w_dot)
