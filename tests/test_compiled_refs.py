@@ -123,14 +123,16 @@ PURSUED = {
 }
 
 
-@pytest.mark.parametrize("name", list(PURSUED))
+@pytest.mark.parametrize(
+    "name", [pytest.param(k, marks=[pytest.mark.slow] if k == "spline_path" else []) for k in PURSUED]
+)
 def test_pure_pursuit_on_the_kinematic_platform_matches_numpy(name):
     ref, t_final = PURSUED[name]
     rng = np.random.default_rng(11)
     law = PurePursuit(ref, lookahead=rng.uniform(0.3, 0.9, N), k_along=rng.uniform(0.5, 2.0, N))
     q0 = ref.sample(0.0).q_r + rng.normal(0.0, [0.3, 0.3, 0.2], (N, 3))
     plant = nh.KinematicPlatform(com_offset=rng.choice([0.0, 0.2, 0.35], N))
-    fast, slow = _both(plant, law, ref, q0, t_final=t_final)
+    fast, slow = _both(plant, law, ref, q0, t_final=t_final, dt=0.005)
     _assert_same(fast, slow)
     if name == "waypoints_end":  # the run went past the goal's end for some robot
         assert t_final + law.lookahead.max() > ref.duration
