@@ -553,15 +553,13 @@ class SplinePath(Path):
         """
         t = np.clip(t0, lo, hi)
         tol = 1e-15 * max(1.0, float(self._tab.T))
+        pos, d1, d2 = self._tab.ref._spline[:3]
         for _ in range(_MAX_ITER):
-            smp = self._tab.ref.sample(t)
-            th, v, w = smp.q_r[..., 2], smp.V_r[..., 0], smp.V_r[..., 1]
-            v_dot = smp.dV_r[..., 0]
-            c, sn = np.cos(th), np.sin(th)
-            rx, ry = smp.q_r[..., 0] - P[..., 0], smp.q_r[..., 1] - P[..., 1]
-            g = v * (rx * c + ry * sn)
-            # p'' = v_dot T + v w N, N = (-sin, cos)
-            gp = v**2 + v_dot * (rx * c + ry * sn) + v * w * (-rx * sn + ry * c)
+            rel, p1, p2 = pos(t) - P, d1(t), d2(t)
+            g = rel[..., 0] * p1[..., 0] + rel[..., 1] * p1[..., 1]
+            gp = (p1[..., 0] * p1[..., 0] + p1[..., 1] * p1[..., 1]) + (
+                rel[..., 0] * p2[..., 0] + rel[..., 1] * p2[..., 1]
+            )
             lo = np.where(g < 0, t, lo)
             hi = np.where(g > 0, t, hi)
             with np.errstate(divide="ignore", invalid="ignore"):
@@ -602,7 +600,7 @@ class SplinePath(Path):
         t_c = np.zeros((n, k))
         d_c = np.full((n, k), np.inf)
         t_c[rows, cols] = t_v
-        d_c[rows, cols] = np.sum((self._tab.ref.sample(t_v).q_r[..., :2] - Pv) ** 2, axis=-1)
+        d_c[rows, cols] = np.sum((self._tab.ref._spline[0](t_v) - Pv) ** 2, axis=-1)
         best = np.argmin(d_c, axis=1)
         t_best = t_c[np.arange(n), best]
         d_best = d_c[np.arange(n), best]
@@ -992,7 +990,7 @@ def _spline_arc(t, t_tab, s_tab, breaks, coef):
 
 
 @kernel
-def _spline_refine(Px, Py, t0, lo, hi, T, breaks, coef, hgrid, hval):
+def _spline_refine(Px, Py, t0, lo, hi, T, breaks, coef):
     """``SplinePath._refine`` of one point: safeguarded Newton on ``(p(t) - P) . p'(t)``.
 
     It stops on its own convergence (the numpy form on the batch's: a converged point moves
@@ -1001,12 +999,10 @@ def _spline_refine(Px, Py, t0, lo, hi, T, breaks, coef, hgrid, hval):
     t = min(max(t0, lo), hi)
     tol = 1e-15 * max(1.0, T)
     for _ in range(_MAX_ITER):
-        x, y, th, v, w, v_dot, _ = _spline_sample(t, breaks, coef, hgrid, hval)
-        c, sn = sincos(th)
+        x, y, xd, yd, xdd, ydd, _, _ = _spline_derivatives(t, breaks, coef)
         rx, ry = x - Px, y - Py
-        g = v * (rx * c + ry * sn)
-        # p'' = v_dot T + v w N, N = (-sin, cos)
-        gp = v**2 + v_dot * (rx * c + ry * sn) + v * w * (-rx * sn + ry * c)
+        g = rx * xd + ry * yd
+        gp = (xd * xd + yd * yd) + (rx * xdd + ry * ydd)
         if g < 0:
             lo = t
         if g > 0:
@@ -1055,10 +1051,9 @@ def _spline_frenet(W, j, pose, out, t_tab, s_tab, px, py, breaks, coef, hgrid, h
         if i < 0:
             continue
         t_v = _spline_refine(
-            Px, Py, t_tab[i], t_tab[max(i - 1, 0)], t_tab[min(i + 1, G - 1)], T,
-            breaks, coef, hgrid, hval,
-        )  # fmt: skip
-        x, y, _, _, _, _, _ = _spline_sample(t_v, breaks, coef, hgrid, hval)
+            Px, Py, t_tab[i], t_tab[max(i - 1, 0)], t_tab[min(i + 1, G - 1)], T, breaks, coef
+        )
+        x, y, _, _, _, _, _, _ = _spline_derivatives(t_v, breaks, coef)
         d = (x - Px) ** 2 + (y - Py) ** 2
         if d < d_best:
             t_best, d_best = t_v, d

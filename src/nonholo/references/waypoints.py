@@ -252,12 +252,16 @@ class Waypoints(Reference):
         position is ``sum_m coef[i, m] (t - breaks[i])**m`` (coef (n, 6, 2): the Taylor
         coefficients of the B-spline at the interval's start), what the B-spline is exactly.
         """
-        pos = self._spline[0]
-        breaks = np.unique(pos.t)
-        coef = np.array(
-            [[pos(x, nu=m) / math.factorial(m) for m in range(6)] for x in breaks[:-1]]
-        )
-        return breaks, coef
+        tables = self.__dict__.get("_spline_tables")
+        if tables is None:  # once per reference: every run packs them
+            pos = self._spline[0]
+            breaks = np.unique(pos.t)
+            coef = np.array(
+                [[pos(x, nu=m) / math.factorial(m) for m in range(6)] for x in breaks[:-1]]
+            )
+            tables = (breaks, coef)
+            object.__setattr__(self, "_spline_tables", tables)
+        return tables
 
     def spline_arrays(self, b: Builder) -> tuple[str, str, str, str]:
         """The names of ``breaks, coef`` and the heading grid in the loop (shared arrays)."""
