@@ -191,3 +191,7 @@ class _Probe:
 
     def call(self, fn: Any, *args: Any) -> None:
         pass
+
+    def time_function(self, n_out: int, make: Any) -> Any:
+        make(self)
+        return lambda t: 0

@@ -87,6 +87,8 @@ def _batch_plant(disturbance) -> DisturbedPlatform:
 
 DISTURBANCES = {
     "random": RandomDisturbance(bound=(0.8, 0.4), bandwidth=2.0, n_components=8, seed=np.arange(N)),
+    # one realisation for every robot: tabulated once on the half-step grid (Builder.time_function)
+    "random_shared": RandomDisturbance(bound=(0.8, 0.4), bandwidth=2.0, n_components=8, seed=4),
     "sinusoid": TorqueDisturbance(
         "sinusoid", (0.5, -0.3), frequency=np.linspace(0.5, 2.0, N), phase=np.linspace(0, 3, N)
     ),
@@ -107,6 +109,41 @@ def test_batch_with_per_robot_plant_terms_matches_numpy(kind: str) -> None:
 
     fast, slow = _both(run)
     _assert_same(fast, slow)
+
+
+@pytest.mark.parametrize(
+    ("disturbance", "n", "tabulated"),
+    [
+        (RandomDisturbance(n_components=4, seed=3), 1, True),  # one robot: half the evaluations
+        (RandomDisturbance(n_components=4, seed=3), 8, True),  # shared by the batch
+        (RandomDisturbance(n_components=4, seed=np.arange(8) % 2), 8, True),  # 2 sets, 8 robots
+        (RandomDisturbance(n_components=4, seed=np.arange(8)), 8, False),  # one set a robot
+        (TorqueDisturbance("sinusoid", (1.0, 0.5), frequency=np.linspace(1, 2, 8)), 8, False),
+    ],
+)
+def test_a_time_only_term_is_tabulated_when_robots_share_it(disturbance, n, tabulated) -> None:
+    from nonholo.kernels import compose
+    from nonholo.kernels.builder import Builder
+
+    plant = DisturbedPlatform(nh.PlatformParams(), disturbance=disturbance)
+    b = Builder(n, 0, half_steps=11)
+    emit = plant.compile_applied_torque(b)
+    b.take()
+    emit("t", 0, 5, 7)
+    lines = b.take()
+    assert len(b.time_terms) == int(tabulated)
+    # tabulated: the loop only adds the loaded rows; otherwise it evaluates d(t) itself
+    in_loop = {f.__name__ for f in b.functions} & {"_random_torque", "_sinusoid_torque"}
+    assert bool(in_loop) != tabulated
+    assert len(lines) == 3 - int(tabulated)  # copy2, [d(t),] _add2
+    if tabulated:  # the table holds d at the loop's stage times, robot by robot
+        dt, n_steps = 0.05, 5
+        table, index = compose.time_table(tuple(b.time_terms), dt, n_steps)
+        t = compose.half_step_grid(dt, n_steps)
+        np.testing.assert_allclose(t, np.arange(11) * dt / 2, rtol=1e-15)
+        d = disturbance(t[:, None]) if disturbance.batch_size else disturbance(t)[:, None]
+        got = table[index, : t.size].transpose(1, 0, 2)  # (T, robots, 2)
+        np.testing.assert_allclose(got, np.broadcast_to(d, got.shape), rtol=1e-13, atol=1e-15)
 
 
 # ---------------------------------------------------------------------- fallback

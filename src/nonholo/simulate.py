@@ -689,6 +689,7 @@ def _compiled_sampled_run(
         composed = compose.compose_sampled(
             n, loop.nx - loop.nz, loop.nz, loop.nu, 4 if dynamic else 2, n_meas, make_rate,
             make_control, label=_label(loop, n) + " with a sampled controller",
+            half_steps=2 * n_steps + 1,
         )  # fmt: skip
     except NotCompilable as exc:
         return None, str(exc)
@@ -726,7 +727,7 @@ def _compiled_run(
     try:
         composed = compose.compose(
             n, plant_nx, loop.nz, loop.nu, zdot_row, make_rate, make_control, hold is None,
-            label=_label(loop, n),
+            label=_label(loop, n), half_steps=2 * n_steps + 1,
         )  # fmt: skip
     except NotCompilable as exc:
         return None, str(exc)

@@ -16,6 +16,7 @@ called with the rows of its inputs and outputs at one RK4 stage, writes that sta
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -27,6 +28,12 @@ __all__ = ["Builder", "NotCompilable", "compiled_method", "copy2", "law_emitters
 #: Rows of the reference block at one time: position, heading, its cosine and sine, V_r, dV_r.
 REF_X, REF_Y, REF_TH, REF_COS, REF_SIN, REF_V, REF_W, REF_DV, REF_DW = range(9)
 REF_ROWS = 9
+
+
+#: A time-only term is tabulated (:meth:`Builder.time_function`) when its robots share a
+#: parameter set at least this many to one, and its table stays below TABLE_BYTES.
+TABLE_SHARE = 4
+TABLE_BYTES = 1 << 26
 
 
 class NotCompilable(Exception):
@@ -43,15 +50,20 @@ class Builder:
     first_row : int
         The first row of ``W`` free for parameters and scratch (the composer's fixed blocks
         come first).
+    half_steps : int
+        Times of the loop's half-step grid: when > 0, the terms of :meth:`time_function` may be
+        tabulated on it before the loop (0: they are always evaluated in the loop).
     """
 
-    def __init__(self, n: int, first_row: int) -> None:
+    def __init__(self, n: int, first_row: int, half_steps: int = 0) -> None:
         self.n = n
         self.next_row = first_row
+        self.half_steps = int(half_steps)
         self.param_rows: list[tuple[int, np.ndarray]] = []
         self.functions: dict[Callable[..., Any], str] = {}
         self.arrays: list[np.ndarray] = []
         self.lines: list[str] = []
+        self.time_terms: list[TimeTerm] = []
 
     def params(self, *values: Any) -> int:
         """Pack per-robot parameters (floats or length-n arrays) into rows; returns the first."""
@@ -88,6 +100,48 @@ class Builder:
         alias = self.functions.setdefault(fn, f"_f{len(self.functions)}")
         self.lines.append(f"{alias}(W, j, {', '.join(str(a) for a in args)})")
 
+    def time_function(
+        self, n_out: int, make: Callable[[Builder], Callable[[str, int], None]]
+    ) -> Callable[[str], int]:
+        """A term that depends on time only (a disturbance ``d(t)``): tabulated when it pays.
+
+        ``make(builder)`` packs the term and returns its compiled form ``emit(t, out)``, which
+        writes the ``n_out`` values at time ``t`` to rows ``out..``. Returns ``at(t)``: the
+        first of the rows that hold the term at the stage time ``t`` (an emitter calls it where
+        it would have called ``emit``).
+
+        When the loop's robots share few parameter sets of the term (one, or at most one in
+        :data:`TABLE_SHARE` robots) and its table stays under :data:`TABLE_BYTES`, the term is
+        evaluated once per set on the half-step grid before the loop (as the reference is) and
+        the loop only loads its rows at each stage; otherwise ``at(t)`` emits the evaluation
+        in the loop. Either way the term's compiled form is the one that runs.
+        """
+        if self.half_steps > 0:
+            sub = Builder(self.n, n_out)
+            emit = make(sub)
+            sub.take()
+            emit("tj", 0)  # tabulated for several times at once: robot j's column is time j
+            prow, P = sub.param_table()
+            if P.shape[1]:
+                sets, index = np.unique(P, axis=0, return_inverse=True)
+            else:
+                sets, index = P[:1], np.zeros(self.n, dtype=np.int64)
+            n_sets = sets.shape[0]
+            small = n_sets * self.half_steps * n_out * 8 <= TABLE_BYTES
+            if small and (n_sets == 1 or n_sets * TABLE_SHARE <= self.n):
+                rows = self.scratch(n_out)
+                term = TimeTerm(rows, n_out, sub, sub.take(), prow, sets, index.ravel())
+                self.time_terms.append(term)
+                return lambda t: rows
+        emit = make(self)
+        out = self.scratch(n_out)
+
+        def at(t: str) -> int:
+            emit(t, out)
+            return out
+
+        return at
+
     def take(self) -> list[str]:
         """The lines emitted since the last take."""
         lines, self.lines = self.lines, []
@@ -100,6 +154,24 @@ class Builder:
         for i, (_, col) in enumerate(self.param_rows):
             table[:, i] = col
         return rows, table
+
+
+@dataclass(frozen=True, eq=False)
+class TimeTerm:
+    """A tabulated time-only term (:meth:`Builder.time_function`): what the composer needs.
+
+    ``rows`` (the first of ``n_out``) is where the loop loads it; ``builder`` and ``lines``
+    hold its compiled form writing rows ``0..n_out``; ``sets`` its distinct parameter sets
+    (rows of the parameters ``prow``) and ``index`` each robot's set.
+    """
+
+    rows: int
+    n_out: int
+    builder: Builder
+    lines: list[str]
+    prow: np.ndarray
+    sets: np.ndarray
+    index: np.ndarray
 
 
 def compiled_method(obj: Any, compiled_name: str, *numpy_names: str) -> Any:

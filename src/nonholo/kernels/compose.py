@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from nonholo.kernels import jit
-from nonholo.kernels.builder import REF_ROWS, Builder
+from nonholo.kernels.builder import REF_ROWS, Builder, TimeTerm
 
 __all__ = ["CHUNK", "Composed", "compose", "evaluator"]
 
@@ -84,6 +84,17 @@ class Composed:
     key: str
     width: int
     arrays: tuple[np.ndarray, ...]
+    time_terms: tuple[TimeTerm, ...] = ()
+
+    def time_table(self, dt: float, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """The tabulated time-only terms on the half-step grid: ``(table, index)``.
+
+        ``table[s, r]`` holds every term (side by side) at half step r (of at least
+        ``2 n_steps + 1``) for the s-th distinct
+        combination of their parameter sets, ``index[i]`` robot i's combination; a (1, 1, 1)
+        placeholder when there are none.
+        """
+        return time_table(self.time_terms, dt, n_steps)
 
     def run(
         self,
@@ -106,7 +117,9 @@ class Composed:
             threads = 1
         threads = min(threads, len(chunks))
         x0 = np.ascontiguousarray(x0, dtype=float)
-        args = (x0, self.P, self.prow, ref_tab, ref_idx, float(dt), np.int64(n_steps))
+        time_tab, time_idx = self.time_table(dt, n_steps)
+        args = (x0, self.P, self.prow, ref_tab, ref_idx, time_tab, time_idx, float(dt))
+        args += (np.int64(n_steps),)
         args += (np.int64(hold), out_idx, X, U, self.arrays)
 
         def one(c: int) -> None:
@@ -194,6 +207,7 @@ def compose(
     every_stage: bool,
     width: int | None = None,
     label: str = "a closed loop of the simulation core",
+    half_steps: int = 0,
 ) -> Composed:
     """Generate, compile (or load from the cache) and return the closed loop of a combination.
 
@@ -219,6 +233,10 @@ def compose(
         Robots per chunk; default :func:`chunk_width` of n.
     label : str
         What the loop is, for the "compiling ..." notice of its first run.
+    half_steps : int
+        Times of the run's half-step grid (``2 n_steps + 1``), which lets the components'
+        time-only terms be tabulated (:meth:`~nonholo.kernels.builder.Builder.time_function`);
+        0: evaluated in the loop.
 
     Notes
     -----
@@ -237,7 +255,7 @@ def compose(
     # stage's output is copied to RU, which is recorded.
     RUS = RU if not every_stage else RU + nu
     RR = RUS + nu if every_stage else RU + nu
-    b = Builder(n, RR + REF_ROWS)
+    b = Builder(n, RR + REF_ROWS, half_steps)
     emit_rate = make_rate(b)
     emit_control = make_control(b)
     b.take()
@@ -260,6 +278,8 @@ def compose(
             lines += [f"    W[{RY + a}, j] = W[{RX + a}, j]" for a in range(nx)]
         if s != 3:  # stage 3 reads stage 2's reference, at the same time
             lines.append(f"load_reference(W, m, ref_tab, ref_idx, lo, r + {(0, 1, 1, 2)[s - 1]})")
+            if b.time_terms:
+                lines.append(f"load_time(W, m, time_tab, time_idx, lo, r + {(0, 1, 1, 2)[s - 1]})")
         if every_stage or (control and s == 1):
             lines.append(f"stage_cr(Wf, {t}, arrays)")
         else:
@@ -286,13 +306,15 @@ def compose(
     final_control += [f"    W[{RY + a}, j] = W[{RX + a}, j]" for a in range(nx)]
     final_control += [
         "load_reference(W, m, ref_tab, ref_idx, lo, 2 * n_steps)",
+        *(["load_time(W, m, time_tab, time_idx, lo, 2 * n_steps)"] if b.time_terms else []),
         "stage_cr(Wf, t_end, arrays)",
         f"for j in range({width}):",
     ]
     final_control += [f"    W[{RU + a}, j] = W[{RUS + a}, j]" for a in range(nu)]
     prow, P = b.param_table()
     source = _TEMPLATE.format(
-        load_reference=_LOAD_REFERENCE.format(ref_rows=REF_ROWS, width=width, RR=RR),
+        load_reference=_LOAD_REFERENCE.format(ref_rows=REF_ROWS, width=width, RR=RR)
+        + _time_loader(b.time_terms, width),
         imports=_imports(b),
         functions=functions,
         rows=rows,
@@ -308,7 +330,10 @@ def compose(
         final_control=_block(final_control, 8),
     )
     module, key = _load(source, label=label)
-    return Composed(module, prow, np.ascontiguousarray(P), nx, nu, key, width, tuple(b.arrays))
+    return Composed(
+        module, prow, np.ascontiguousarray(P), nx, nu, key, width, tuple(b.arrays),
+        tuple(b.time_terms),
+    )  # fmt: skip
 
 
 def compose_sampled(
@@ -322,6 +347,7 @@ def compose_sampled(
     make_control: Callable[[Builder], Emitter],
     width: int | None = None,
     label: str = "a closed loop of the simulation core",
+    half_steps: int = 0,
 ) -> Composed:
     """The closed loop under a sampled controller: ``simulate._rk4_sampled``, compiled.
 
@@ -338,7 +364,7 @@ def compose_sampled(
     RM = RUP + nu  # the state the controller sees
     RD = RM + nx  # the delivered plant part
     RR = RD + 2
-    b = Builder(n, RR + REF_ROWS)
+    b = Builder(n, RR + REF_ROWS, half_steps)
     emit_rate = make_rate(b)
     emit_control = make_control(b)
     b.take()
@@ -353,12 +379,18 @@ def compose_sampled(
     stages = []
     for s in (1, 2, 3, 4):
         t = ("t", "t + h2", "t + h2", "t + dt")[s - 1]
+        if b.time_terms and s != 3:
+            stages.append(f"load_time(W, m, time_tab, time_idx, lo, 2 * k + {(0, 1, 1, 2)[s - 1]})")
         stages.append(f"stage_r(Wf, {t}, arrays)")
         stages.append(f"for j in range({width}):")
         stages += ["    " + line for line in _rk4_update(s, nx, RX, RY, RK1, RS, RK)]
     prow, P = b.param_table()
     source = _SAMPLED_TEMPLATE.format(
-        load_reference=_LOAD_REFERENCE.format(ref_rows=REF_ROWS, width=width, RR=RR),
+        load_reference=_LOAD_REFERENCE.format(ref_rows=REF_ROWS, width=width, RR=RR)
+        + _time_loader(b.time_terms, width),
+        sample_time=(
+            "    load_time(W, m, time_tab, time_idx, lo, 2 * k)\n" if b.time_terms else ""
+        ),
         imports=_imports(b),
         functions=functions,
         rows=rows,
@@ -377,7 +409,10 @@ def compose_sampled(
         stages=_block(stages, 8),
     )
     module, key = _load(source, label=label)
-    return Composed(module, prow, np.ascontiguousarray(P), nx, nu, key, width, tuple(b.arrays))
+    return Composed(
+        module, prow, np.ascontiguousarray(P), nx, nu, key, width, tuple(b.arrays),
+        tuple(b.time_terms),
+    )  # fmt: skip
 
 
 def run_sampled(
@@ -408,10 +443,12 @@ def run_sampled(
         threads = 1
     x0 = np.ascontiguousarray(x0, dtype=float)
     noise = np.ascontiguousarray(noise, dtype=float)
+    time_tab, time_idx = composed.time_table(dt, n_steps)
 
     def one(c: int) -> None:
         composed.module.chunk(
-            np.int64(c), x0, composed.P, composed.prow, ref_tab, ref_idx, noise, float(dt),
+            np.int64(c), x0, composed.P, composed.prow, ref_tab, ref_idx, time_tab, time_idx,
+            noise, float(dt),
             np.int64(n_steps), np.int64(hold), np.int64(n_delay), np.int64(n_delay // hold + 2),
             out_idx, X, U, D, Y,
             composed.arrays,
@@ -496,6 +533,86 @@ def tabulator(
     def run(times: np.ndarray) -> np.ndarray:
         table = np.empty((n, times.size, REF_ROWS))
         module.tabulate(np.ascontiguousarray(times, dtype=float), P, prow, table, tuple(b.arrays))
+        return table
+
+    return run
+
+
+def _time_loader(terms: list[TimeTerm], width: int) -> str:
+    """Source of ``load_time``: the tabulated time-only terms at half step r into their rows."""
+    if not terms:
+        return ""
+    shared, each = [], []
+    col = 0
+    for term in terms:
+        for a in range(term.n_out):
+            shared.append(f"W[{term.rows + a}, j] = time_tab[0, r, {col}]")
+            each.append(f"W[{term.rows + a}, j] = time_tab[s, r, {col}]")
+            col += 1
+    return (
+        "\n\n@numba.njit(**_JIT)\ndef load_time(W, m, time_tab, time_idx, lo, r):\n"
+        '    """The time-only terms at half step r (Builder.time_function)."""\n'
+        "    if time_tab.shape[0] == 1:  # one parameter set: the same values for every robot\n"
+        f"        for j in range({width}):\n{_block(shared, 12)}"
+        "    else:\n"
+        f"        for j in range({width}):\n"
+        "            s = time_idx[lo + min(j, m - 1)]\n"
+        f"{_block(each, 12)}"
+    )
+
+
+def half_step_grid(dt: float, n_steps: int) -> np.ndarray:
+    """The loop's stage times ``k dt`` and ``k dt + dt / 2`` (computed as the loop does)."""
+    t = np.empty(2 * n_steps + 1)
+    whole = np.arange(n_steps + 1) * dt
+    t[0::2] = whole
+    t[1::2] = whole[:-1] + dt / 2
+    return t
+
+
+def time_table(
+    terms: tuple[TimeTerm, ...], dt: float, n_steps: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every tabulated time-only term on the half-step grid (:meth:`Composed.time_table`)."""
+    if not terms:
+        return np.zeros((1, 1, 1)), np.zeros(1, dtype=np.int64)
+    times = half_step_grid(dt, n_steps)
+    tables = [_term_sampler(term)(times) for term in terms]
+    index = np.stack([term.index for term in terms], axis=1)
+    combos, inverse = np.unique(index, axis=0, return_inverse=True)
+    table = np.concatenate([tab[combos[:, i]] for i, tab in enumerate(tables)], axis=2)
+    return np.ascontiguousarray(table), np.ascontiguousarray(inverse.ravel(), dtype=np.int64)
+
+
+#: Times a time-only term's sampler evaluates at once (its columns: LLVM vectorises them).
+TIME_WIDTH = 8
+
+
+def _term_sampler(term: TimeTerm) -> Callable[[np.ndarray], np.ndarray]:
+    """A compiled sampler of one time-only term: times (T,) -> (parameter sets, T', n_out).
+
+    Column j of its table holds the term at time ``lo + j`` (the term was emitted at time
+    ``tj``), so one call evaluates :data:`TIME_WIDTH` times with the same parameters; the
+    table's T' >= T rows are the times padded to a multiple of that width.
+    """
+    rows = term.builder.next_row
+    lines = ["tj = times[lo + j]", *term.lines]
+    source = _TIME_TABLE_TEMPLATE.format(
+        imports=_imports(term.builder),
+        functions=_function("component", "times, lo", lines, rows, TIME_WIDTH),
+        rows=rows,
+        n_out=term.n_out,
+        width=TIME_WIDTH,
+    )
+    module, _ = _load(source, label="a time-only plant term's compiled sampler")
+    arrays = tuple(term.builder.arrays)
+    sets = np.ascontiguousarray(term.sets)
+
+    def run(times: np.ndarray) -> np.ndarray:
+        padded = np.full(-(-times.size // TIME_WIDTH) * TIME_WIDTH, times[-1])
+        padded[: times.size] = times
+        table = np.empty((sets.shape[0], padded.size, term.n_out))
+        module.tabulate(padded, sets, term.prow, table, arrays)
         return table
 
     return run
@@ -595,7 +712,8 @@ _TEMPLATE = (
     + '''{load_reference}
 
 @numba.njit(nogil=True, **_JIT)
-def chunk(c, x_init, P, prow, ref_tab, ref_idx, dt, n_steps, hold, out_idx, X, U, arrays):
+def chunk(c, x_init, P, prow, ref_tab, ref_idx, time_tab, time_idx, dt, n_steps, hold, out_idx,
+          X, U, arrays):
     lo = c * {width}
     m = min({width}, x_init.shape[0] - lo)
     Wf = np.zeros({rows} * {width})
@@ -671,12 +789,30 @@ def tabulate(times, P, prow, table, arrays):
 """
 )
 
+_TIME_TABLE_TEMPLATE = (
+    _HEADER
+    + """@numba.njit(**_JIT)
+def tabulate(times, P, prow, table, arrays):
+    Wf = np.zeros({rows} * {width})
+    W = numba.carray(data_pointer(Wf), ({rows}, {width}))
+    for s in range(P.shape[0]):
+        for a in range(prow.size):
+            for j in range({width}):
+                W[prow[a], j] = P[s, a]
+        for lo in range(0, times.size, {width}):
+            component(Wf, times, lo, arrays)
+            for j in range({width}):
+                for a in range({n_out}):
+                    table[s, lo + j, a] = W[a, j]
+"""
+)
+
 _SAMPLED_TEMPLATE = (
     _HEADER
     + '''{load_reference}
 
 @numba.njit(**_JIT)
-def sample(Wf, W, m, lo, k, dt, ref_tab, ref_idx, noise, count, arrays):
+def sample(Wf, W, m, lo, k, dt, ref_tab, ref_idx, time_tab, time_idx, noise, count, arrays):
     """The controller's sample at step k: measure, evaluate, hold."""
     shared = noise.shape[0] == 1
     for j in range({width}):
@@ -686,12 +822,12 @@ def sample(Wf, W, m, lo, k, dt, ref_tab, ref_idx, noise, count, arrays):
         for a in range({n_meas}):
             W[{RM} + a, j] = W[{RX} + a, j] + noise[i, count, a]
     load_reference(W, m, ref_tab, ref_idx, lo, 2 * k)
-    stage_c(Wf, k * dt, arrays)
+{sample_time}    stage_c(Wf, k * dt, arrays)
 
 
 @numba.njit(nogil=True, **_JIT)
-def chunk(c, x_init, P, prow, ref_tab, ref_idx, noise, dt, n_steps, hold, n_delay, queue,
-          out_idx, X, U, D, Y, arrays):
+def chunk(c, x_init, P, prow, ref_tab, ref_idx, time_tab, time_idx, noise, dt, n_steps, hold,
+          n_delay, queue, out_idx, X, U, D, Y, arrays):
     lo = c * {width}
     m = min({width}, x_init.shape[0] - lo)
     Wf = np.zeros({rows} * {width})
@@ -712,7 +848,7 @@ def chunk(c, x_init, P, prow, ref_tab, ref_idx, noise, dt, n_steps, hold, n_dela
     slot = 0
     for k in range(n_steps + 1):
         if k % hold == 0 and (k < n_steps or n_steps % hold == 0):
-            sample(Wf, W, m, lo, k, dt, ref_tab, ref_idx, noise, count, arrays)
+            sample(Wf, W, m, lo, k, dt, ref_tab, ref_idx, time_tab, time_idx, noise, count, arrays)
             count += 1
             q = tail % queue
             for j in range({width}):

@@ -396,10 +396,10 @@ class DisturbedPlatform(Platform):
             make = compiled_method(self.disturbance, "compile_torque", "__call__")
             if make is None:
                 return None
-            torque = make(b)
+            # d(t) depends on time only: tabulated on the half-step grid when robots share it
+            torque = b.time_function(2, make)
         p = b.params(self.params.wheel_radius, self.params.half_track) if limit is not None else -1
         phi = b.scratch(2) if limit is not None else -1
-        d = b.scratch(2) if torque is not None else -1
 
         def emit(t: str, x: int, u: int, out: int) -> None:
             if limit is None:
@@ -408,8 +408,7 @@ class DisturbedPlatform(Platform):
                 b.call(_wheel_speeds, x + 3, p, phi)
                 limit(u, phi, out)
             if torque is not None:
-                torque(t, d)
-                b.call(_add2, d, out)
+                b.call(_add2, torque(t), out)
 
         return emit
 
