@@ -69,7 +69,12 @@ class Builder:
         """Pack per-robot parameters (floats or length-n arrays) into rows; returns the first."""
         first = self.next_row
         for value in values:
-            col = np.broadcast_to(np.asarray(value, dtype=float), (self.n,))
+            if isinstance(value, float | int):  # the common case, without numpy's overhead
+                col: Any = float(value)
+            else:
+                col = np.asarray(value, dtype=float)
+                if col.ndim:
+                    col = np.broadcast_to(col, (self.n,))
             self.param_rows.append((self.next_row, col))
             self.next_row += 1
         return first
@@ -122,10 +127,10 @@ class Builder:
             sub.take()
             emit("tj", 0)  # tabulated for several times at once: robot j's column is time j
             prow, P = sub.param_table()
-            if P.shape[1]:
-                sets, index = np.unique(P, axis=0, return_inverse=True)
-            else:
+            if self.n == 1 or not P.shape[1] or (P == P[0]).all():
                 sets, index = P[:1], np.zeros(self.n, dtype=np.int64)
+            else:
+                sets, index = np.unique(P, axis=0, return_inverse=True)
             n_sets = sets.shape[0]
             small = n_sets * self.half_steps * n_out * 8 <= TABLE_BYTES
             if small and (n_sets == 1 or n_sets * TABLE_SHARE <= self.n):
