@@ -31,7 +31,6 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from nonholo import _memory
 from nonholo._validation import (
@@ -542,7 +541,7 @@ def simulate(
         ref_grid = sample_for(reference, _half_step_times(n_steps, dt, reference.duration), d)
         noise = sensor.stream(n) if sensor is not None else None
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            *arrays, seen = _rk4_sampled(
+            *arrays, seen = _rk4(
                 loop, ref_grid, x0, dt, n_steps, hold or 1, out_idx, noise, n_delay
             )
         info["kernel"] = "numpy"
@@ -568,7 +567,7 @@ def simulate(
                 ref_grid = sample_for(
                     reference, _half_step_times(n_steps, dt, reference.duration), d
                 )
-                arrays = _rk4(loop, ref_grid, x0, dt, n_steps, hold, out_idx)
+                arrays = _rk4(loop, ref_grid, x0, dt, n_steps, hold, out_idx)[:2]
             else:
                 arrays = _adaptive(
                     loop, reference, d, x0, method, rtol, atol, dt, n_steps, hold, t_out, out_idx
@@ -673,7 +672,7 @@ def _compiled_sampled_run(
     sensor: Sensor | None,
     n_delay: int,
 ) -> tuple[tuple[np.ndarray, ...] | None, str]:
-    """``_rk4_sampled`` in the compiled core; ``(None, why)`` when a part has no compiled form."""
+    """``_rk4`` with a sampled controller in the compiled core; ``(None, why)`` when a part has no compiled form."""
     from nonholo.kernels import compose, jit
 
     try:
@@ -745,72 +744,19 @@ def _rk4(
     n_steps: int,
     hold: int | None,
     out_idx: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Classical RK4; records state and control at ``out_idx`` steps, shape (N, T, n)."""
-    n = x.shape[0]
-    X = np.empty((n, len(out_idx), loop.nx))
-    U = np.empty((n, len(out_idx), loop.nu))
-    is_out = np.zeros(n_steps + 1, dtype=bool)
-    is_out[out_idx] = True
-    slot = 0
-    h2, h6 = dt / 2, dt / 6
-    u_held = None
-    for k in range(n_steps):
-        t = k * dt
-        r0 = ref[2 * k]
-        if hold is not None:
-            if k % hold == 0:
-                u_held = loop.control(t, x, r0)
-            u1 = u2 = u3 = u4 = u_held
-        else:
-            u1 = loop.control(t, x, r0)
-        k1 = loop.rate(t, x, u1)
-        if is_out[k]:
-            X[:, slot], U[:, slot] = x, u1
-            slot += 1
-        if not np.isfinite(k1).all():
-            _raise_nonfinite(t, x, u1, loop, k1)
-        xm = x + h2 * k1
-        if hold is None:
-            r1 = ref[2 * k + 1]
-            u2 = loop.control(t + h2, xm, r1)
-        k2 = loop.rate(t + h2, xm, u2)
-        xm = x + h2 * k2
-        if hold is None:
-            u3 = loop.control(t + h2, xm, r1)
-        k3 = loop.rate(t + h2, xm, u3)
-        xm = x + dt * k3
-        if hold is None:
-            u4 = loop.control(t + dt, xm, ref[2 * k + 2])
-        k4 = loop.rate(t + dt, xm, u4)
-        x = x + h6 * (k1 + 2.0 * (k2 + k3) + k4)
-    t = n_steps * dt
-    if hold is not None and n_steps % hold != 0:
-        u_end = u_held
-    else:
-        u_end = loop.control(t, x, ref[2 * n_steps])
-    X[:, slot], U[:, slot] = x, u_end
-    return X, U
-
-
-def _rk4_sampled(
-    loop: _DynamicLoop | _KinematicLoop,
-    ref: RefSample,
-    x: np.ndarray,
-    dt: float,
-    n_steps: int,
-    hold: int,
-    out_idx: np.ndarray,
-    noise: NoiseStream | None,
-    n_delay: int,
+    noise: NoiseStream | None = None,
+    n_delay: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
-    """RK4 under a sampled controller: noisy measurements, held outputs, a transport delay.
+    """Classical RK4, the one numpy integrator of the platform's closed loops.
 
-    Every ``hold`` steps the controller sees ``x + noise`` (q and V columns); its output
-    ``u`` is held, and its plant part ``u[:, :2]`` (wheel torques; a kinematic plant's
-    velocity) reaches the plant ``n_delay`` steps later; until the first arrival the plant
-    gets zeros. Returns ``(X, U, (D, Y))``: state, commanded control, delivered plant input
-    and the measurement the held command came from, at ``out_idx`` steps.
+    ``hold = None``: the controller at every stage (a smooth ODE). Otherwise a sampled
+    controller: every ``hold`` steps it sees ``x + noise`` (q and V columns; no noise without
+    a stream); its output ``u`` is held, and its plant part ``u[:, :2]`` (wheel torques; a
+    kinematic plant's velocity) reaches the plant ``n_delay`` steps later; until the first
+    arrival the plant gets zeros. With neither noise nor delay that is the zero-order hold.
+    Returns ``(X, U, (D, Y))``: state, commanded control, delivered plant input and the
+    measurement the held command came from, at ``out_idx`` steps, shape (N, T, n) (D and Y
+    only filled for a held controller).
     """
     n = x.shape[0]
     n_meas = 5 if isinstance(loop, _DynamicLoop) else 3
@@ -840,28 +786,52 @@ def _rk4_sampled(
         while pending and pending[0][0] <= k:
             delivered = pending.popleft()[1]
 
+    def record(u: np.ndarray) -> None:
+        nonlocal slot
+        X[:, slot], U[:, slot] = x, u
+        if hold is not None:
+            D[:, slot], Y[:, slot] = delivered, measured
+        slot += 1
+
+    every_stage = hold is None
     for k in range(n_steps):
         t = k * dt
-        if k % hold == 0:
-            sample(k)
-        arrive(k)
-        assert u_ctrl is not None and measured is not None
-        u = u_ctrl.copy()
-        u[:, :2] = delivered
+        if every_stage:
+            u = u_sent = loop.control(t, x, ref[2 * k])
+        else:
+            if k % hold == 0:
+                sample(k)
+            arrive(k)
+            assert u_ctrl is not None and measured is not None
+            u_sent = u_ctrl
+            u = u_ctrl.copy()
+            u[:, :2] = delivered
         k1 = loop.rate(t, x, u)
         if is_out[k]:
-            X[:, slot], U[:, slot], D[:, slot], Y[:, slot] = x, u_ctrl, delivered, measured
-            slot += 1
+            record(u_sent)
         if not np.isfinite(k1).all():
-            _raise_nonfinite(t, x, u_ctrl, loop, k1)
-        k2 = loop.rate(t + h2, x + h2 * k1, u)
-        k3 = loop.rate(t + h2, x + h2 * k2, u)
-        k4 = loop.rate(t + dt, x + dt * k3, u)
+            _raise_nonfinite(t, x, u_sent, loop, k1)
+        xm = x + h2 * k1
+        if every_stage:
+            u = loop.control(t + h2, xm, ref[2 * k + 1])
+        k2 = loop.rate(t + h2, xm, u)
+        xm = x + h2 * k2
+        if every_stage:
+            u = loop.control(t + h2, xm, ref[2 * k + 1])
+        k3 = loop.rate(t + h2, xm, u)
+        xm = x + dt * k3
+        if every_stage:
+            u = loop.control(t + dt, xm, ref[2 * k + 2])
+        k4 = loop.rate(t + dt, xm, u)
         x = x + h6 * (k1 + 2.0 * (k2 + k3) + k4)
-    if n_steps % hold == 0:
-        sample(n_steps)
-    arrive(n_steps)
-    X[:, slot], U[:, slot], D[:, slot], Y[:, slot] = x, u_ctrl, delivered, measured
+    if every_stage:
+        u_end = loop.control(n_steps * dt, x, ref[2 * n_steps])
+    else:  # a sample at t_final only when it starts a new period
+        if n_steps % hold == 0:
+            sample(n_steps)
+        arrive(n_steps)
+        u_end = u_ctrl
+    record(u_end)
     return X, U, (D, Y)
 
 
@@ -880,6 +850,8 @@ def _adaptive(
     out_idx: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Adaptive ``solve_ivp`` over the whole batch at once; outputs at ``t_out`` (steps ``out_idx``)."""
+    from scipy.integrate import solve_ivp  # only the adaptive methods need it: a lazy import
+
     n, nx = x0.shape
     scipy_method = {"dop853": "DOP853", "rk45": "RK45"}[method]
 

@@ -25,6 +25,7 @@ place in a chunk (no fast-math: ``fastmath=False`` in :func:`~nonholo.kernels.ke
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import importlib.util
 import os
@@ -349,7 +350,7 @@ def compose_sampled(
     label: str = "a closed loop of the simulation core",
     half_steps: int = 0,
 ) -> Composed:
-    """The closed loop under a sampled controller: ``simulate._rk4_sampled``, compiled.
+    """The closed loop under a sampled controller: ``simulate._rk4`` with noise and delay, compiled.
 
     Every ``hold`` steps the controller sees the state plus the measurement noise on its first
     ``n_meas`` entries; its output is held, and its plant part (the first two outputs) reaches
@@ -528,14 +529,52 @@ def tabulator(
     source = _TABLE_TEMPLATE.format(
         imports=_imports(b), functions=functions, rows=b.next_row, n=n, ref_rows=REF_ROWS
     )
-    module, _ = _load(source, label="a reference's compiled sampler")
+    module, key = _load(source, label="a reference's compiled sampler")
+    arrays = tuple(b.arrays)
 
     def run(times: np.ndarray) -> np.ndarray:
-        table = np.empty((n, times.size, REF_ROWS))
-        module.tabulate(np.ascontiguousarray(times, dtype=float), P, prow, table, tuple(b.arrays))
+        times = np.ascontiguousarray(times, dtype=float)
+        memo = (key, P.tobytes(), times.tobytes(), *(a.tobytes() for a in arrays))
+        table = _TABLES.get(memo)
+        if table is None:
+            table = np.empty((n, times.size, REF_ROWS))
+            module.tabulate(times, P, prow, table, arrays)
+            _TABLES.put(memo, table)
         return table
 
     return run
+
+
+class _TableMemo:
+    """The last tables sampled in this process (at most :attr:`budget` bytes), by their inputs.
+
+    A scenario run again (a sweep, a benchmark, ``nonholo compare``) samples the same
+    reference and time-only terms on the same grid: the table is a pure function of the
+    sampler's source, its parameters and the times, so it is kept rather than recomputed.
+    Tables are the loop's inputs, never written after they are made.
+    """
+
+    def __init__(self, budget: int) -> None:
+        self.budget = budget
+        self.tables: collections.OrderedDict[tuple[Any, ...], np.ndarray] = (
+            collections.OrderedDict()
+        )
+
+    def get(self, key: tuple[Any, ...]) -> np.ndarray | None:
+        table = self.tables.get(key)
+        if table is not None:
+            self.tables.move_to_end(key)
+        return table
+
+    def put(self, key: tuple[Any, ...], table: np.ndarray) -> None:
+        if table.nbytes > self.budget // 4:
+            return
+        self.tables[key] = table
+        while sum(t.nbytes for t in self.tables.values()) > self.budget:
+            self.tables.popitem(last=False)
+
+
+_TABLES = _TableMemo(1 << 26)
 
 
 def _time_loader(terms: list[TimeTerm], width: int) -> str:
@@ -577,7 +616,7 @@ def time_table(
     if not terms:
         return np.zeros((1, 1, 1)), np.zeros(1, dtype=np.int64)
     times = half_step_grid(dt, n_steps)
-    tables = [_term_sampler(term)(times) for term in terms]
+    tables = [_term_sampler(term)(times, dt, n_steps) for term in terms]
     index = np.stack([term.index for term in terms], axis=1)
     combos, inverse = np.unique(index, axis=0, return_inverse=True)
     table = np.concatenate([tab[combos[:, i]] for i, tab in enumerate(tables)], axis=2)
@@ -588,7 +627,7 @@ def time_table(
 TIME_WIDTH = 8
 
 
-def _term_sampler(term: TimeTerm) -> Callable[[np.ndarray], np.ndarray]:
+def _term_sampler(term: TimeTerm) -> Callable[[np.ndarray, float, int], np.ndarray]:
     """A compiled sampler of one time-only term: times (T,) -> (parameter sets, T', n_out).
 
     Column j of its table holds the term at time ``lo + j`` (the term was emitted at time
@@ -604,15 +643,21 @@ def _term_sampler(term: TimeTerm) -> Callable[[np.ndarray], np.ndarray]:
         n_out=term.n_out,
         width=TIME_WIDTH,
     )
-    module, _ = _load(source, label="a time-only plant term's compiled sampler")
+    module, key = _load(source, label="a time-only plant term's compiled sampler")
     arrays = tuple(term.builder.arrays)
     sets = np.ascontiguousarray(term.sets)
 
-    def run(times: np.ndarray) -> np.ndarray:
-        padded = np.full(-(-times.size // TIME_WIDTH) * TIME_WIDTH, times[-1])
-        padded[: times.size] = times
-        table = np.empty((sets.shape[0], padded.size, term.n_out))
-        module.tabulate(padded, sets, term.prow, table, arrays)
+    def run(times: np.ndarray, dt: float, n_steps: int) -> np.ndarray:
+        """The table on ``times``, the half-step grid of ``dt`` and ``n_steps``."""
+        memo = (key, sets.tobytes(), term.prow.tobytes(), dt, n_steps)
+        memo += tuple(a.tobytes() for a in arrays)
+        table = _TABLES.get(memo)
+        if table is None:
+            padded = np.full(-(-times.size // TIME_WIDTH) * TIME_WIDTH, times[-1])
+            padded[: times.size] = times
+            table = np.empty((sets.shape[0], padded.size, term.n_out))
+            module.tabulate(padded, sets, term.prow, table, arrays)
+            _TABLES.put(memo, table)
         return table
 
     return run

@@ -13,13 +13,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.interpolate import BSpline, make_interp_spline
 
 from nonholo._validation import as_param, check_param, show
 from nonholo.references.base import Reference, RefSample, flat_output_velocity, offset_point
 from nonholo.tracking import wrap_angle
+
+if TYPE_CHECKING:
+    from scipy.interpolate import BSpline
 
 __all__ = ["Waypoints"]
 
@@ -127,6 +130,10 @@ class Waypoints(Reference):
         d_start = speed * chord[0] / length[0]
         d_end = speed * chord[-1] / length[-1]
         zero = np.zeros(2)
+        # imported here: scipy.interpolate (and the scipy.optimize it loads) is a good part of
+        # `import nonholo` otherwise, for every run that has no waypoints
+        from scipy.interpolate import make_interp_spline
+
         pos = make_interp_spline(
             knots, p, k=5, bc_type=([(1, d_start), (2, zero)], [(1, d_end), (2, zero)])
         )
