@@ -532,8 +532,10 @@ class MobileManipulator:
             )
             mount: Any = (rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), rng.uniform(-1, 1))
         else:
-            dh = [(0.0, rng.uniform(0.1, 0.4), rng.uniform(0.2, 0.6), rng.uniform(-1.5, 1.5))
-                  for _ in range(k)]  # fmt: skip
+            # DH rows (a, alpha, d, theta_offset) with link lengths a > 0: an arm away from
+            # the singular one of zero lengths (whose damped law amplifies rounding 1e5-fold)
+            dh = [(rng.uniform(0.2, 0.6), rng.uniform(-1.5, 1.5), rng.uniform(0.05, 0.3),
+                   rng.uniform(-1, 1)) for _ in range(k)]  # fmt: skip
             arm = SpatialArm.from_dh(
                 dh, rng.uniform(0.5, 4, k), rng.uniform(-0.1, 0.1, (k, 3)).tolist(),
                 rng.uniform(0.01, 0.1, (k, 3)).tolist(),
