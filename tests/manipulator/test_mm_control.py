@@ -210,3 +210,31 @@ def test_zero_order_hold_keeps_the_torques_over_each_period(make_planar):
     np.testing.assert_array_equal(tau, np.repeat(tau[:, :1], 4, axis=1))
     assert np.abs(np.diff(tau[:, 0], axis=0)).max() > 0  # and they change between periods
     assert res.metrics["ee_final_error"] < 1e-2  # a 50 Hz digital loop still tracks
+
+
+@pytest.mark.slow
+def test_nonideal_loop_compiled_equals_numpy_and_the_unknown_payload_shows(make_planar):
+    """A plant with joint friction, joint torque limits, a wheel disturbance and a payload the
+    controller does not know: the compiled loop equals the numpy loop (1e-10), and these
+    terms act (the end effector ends millimetres off the exact-model run's, whose error
+    obeys the linear error dynamics)."""
+    from nonholo.manipulator import DisturbedManipulator, Payload
+
+    model = make_planar(2, friction=0.1)
+    common = {f: getattr(model, f) for f in ("platform", "arm", "mount", "gravity")}
+    plant = DisturbedManipulator(
+        **common, payload=Payload(2.0), joint_friction=0.2, joint_coulomb=0.3,
+        joint_torque_limit=30.0,
+        wheel_disturbance=nh.models.TorqueDisturbance("sinusoid", (0.5, -0.5), frequency=0.5),
+    )  # fmt: skip
+    law = WholeBodyIOL(model, kp=25.0, kd=10.0, posture=(0.3, 1.2))
+    ref = _circle_reference(model)
+    q0 = np.array([0.0, 0.0, 0.0, 0.3, 1.2])
+    runs = [
+        nh.simulate(plant, law, ref, q0, t_final=0.6, dt=1e-2, fast=fast) for fast in (True, False)
+    ]
+    assert runs[0].info["kernel"] == "compiled" and runs[1].info["kernel"] == "numpy"
+    np.testing.assert_allclose(runs[0].q_full, runs[1].q_full, atol=1e-10)
+    np.testing.assert_allclose(runs[0].tau, runs[1].tau, atol=1e-10)
+    exact = nh.simulate(model, law, ref, q0, t_final=0.6, dt=1e-2)
+    assert np.abs(runs[0].ee_error[-1] - exact.ee_error[-1]).max() > 1e-3
