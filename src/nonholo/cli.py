@@ -245,11 +245,15 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     rundir.check_target(out, overwrite=args.overwrite)
+    names = [n.strip() for n in args.controllers.split(",") if n.strip()]
+    from nonholo.manipulator import robust_study
+
+    if robust_study.is_study(args.scenario):
+        return _compare_whole_body(args, out, names)
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
         raise InputError(str(exc)) from None
-    names = [n.strip() for n in args.controllers.split(",") if n.strip()]
     for opt, val in (("--attraction", args.attraction), ("--converged", args.converged)):
         if val is not None and not (val > 0 and math.isfinite(val)):
             raise InputError(f"{opt} = {val!r}: must be finite and > 0")
@@ -287,6 +291,32 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     print(
         f"wrote {out}/ (REPORT.md, metrics.csv, metrics.md, {', '.join(figs)}, one folder per controller)"
     )
+    return 0
+
+
+def _compare_whole_body(args: argparse.Namespace, out: Path, names: list[str]) -> int:
+    """``nonholo compare`` of a mobile manipulator's robust study (:mod:`~nonholo.manipulator.robust_study`)."""
+    from nonholo.exceptions import ScenarioError, SimulationError
+    from nonholo.manipulator import robust_study
+
+    try:
+        study = robust_study.select(robust_study.load(args.scenario), names)
+    except (ScenarioError, ValueError) as exc:
+        raise InputError(str(exc)) from None
+    bar = Progress(len(study.laws), "nonholo compare", unit="controllers")
+    try:
+        results = robust_study.run(study, progress=bar.step)
+    except SimulationError as exc:
+        bar.close(completed=False)
+        print(f"nonholo compare: {exc}", file=sys.stderr)
+        return 1
+    bar.close()
+    with _staged(args, out, study.source) as tmp:
+        for name, res in results.items():
+            res.save(tmp / name)
+        robust_study.write(study, results, tmp)
+    print((out / "REPORT.md").read_text(), end="")
+    print(f"wrote {out}/ (REPORT.md, metrics.csv, errors.png, one folder per controller)")
     return 0
 
 

@@ -755,23 +755,26 @@ def _rk4(
     ``hold = None``: the controller at every stage (a smooth ODE). Otherwise a sampled
     controller: every ``hold`` steps it sees ``x + noise`` (q and V columns; no noise without
     a stream); its output ``u`` is held, and its plant part ``u[:, :2]`` (wheel torques; a
-    kinematic plant's velocity) reaches the plant ``n_delay`` steps later; until the first
+    kinematic plant's velocity; a loop's ``n_inputs`` columns if it has that attribute, with
+    ``n_measured`` measured columns) reaches the plant ``n_delay`` steps later; until the first
     arrival the plant gets zeros. With neither noise nor delay that is the zero-order hold.
     Returns ``(X, U, (D, Y))``: state, commanded control, delivered plant input and the
     measurement the held command came from, at ``out_idx`` steps, shape (N, T, n) (D and Y
     only filled for a held controller).
     """
     n = x.shape[0]
-    n_meas = 5 if isinstance(loop, _DynamicLoop) else 3
+    # the measured columns and the plant's inputs: a loop may say (the mobile manipulator)
+    n_meas = getattr(loop, "n_measured", 5 if isinstance(loop, _DynamicLoop) else 3)
+    n_in = getattr(loop, "n_inputs", 2)
     T = len(out_idx)
     X, U = np.empty((n, T, loop.nx)), np.empty((n, T, loop.nu))
-    D, Y = np.empty((n, T, 2)), np.empty((n, T, n_meas))
+    D, Y = np.empty((n, T, n_in)), np.empty((n, T, n_meas))
     is_out = np.zeros(n_steps + 1, dtype=bool)
     is_out[out_idx] = True
     slot = 0
     h2, h6 = dt / 2, dt / 6
     pending: collections.deque[tuple[int, np.ndarray]] = collections.deque()
-    delivered = np.zeros((n, 2))
+    delivered = np.zeros((n, n_in))
     u_ctrl = measured = None
 
     def sample(k: int) -> None:
@@ -782,7 +785,7 @@ def _rk4(
         xm = x.copy()
         xm[:, :n_meas] = measured
         u_ctrl = np.array(loop.control(k * dt, xm, ref[2 * k]), dtype=float)
-        pending.append((k + n_delay, u_ctrl[:, :2].copy()))
+        pending.append((k + n_delay, u_ctrl[:, :n_in].copy()))
 
     def arrive(k: int) -> None:
         nonlocal delivered
@@ -808,7 +811,7 @@ def _rk4(
             assert u_ctrl is not None and measured is not None
             u_sent = u_ctrl
             u = u_ctrl.copy()
-            u[:, :2] = delivered
+            u[:, :n_in] = delivered
         k1 = loop.rate(t, x, u)
         if is_out[k]:
             record(u_sent)

@@ -32,6 +32,8 @@ class ManipulatorLoop:
         self.nx = self.nq + self.nn + self.nz
         self.nu = 2 * self.nn + self.nz
         self.zdot_row = 2 * self.nn
+        self.n_inputs = self.nn  # wheel and joint torques reach the plant
+        self.n_measured = self.nq + self.nn  # what a sampled controller sees: q and nu
 
     def control(self, t: float, x: np.ndarray, ref: WholeBodySample) -> np.ndarray:
         nq, nn = self.nq, self.nn

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import csv
 import io
-import math
 import sys
 import tomllib
 from collections.abc import Sequence
@@ -48,8 +47,11 @@ from nonholo._validation import show
 from nonholo.exceptions import ScenarioError
 from nonholo.manipulator import robust as R
 from nonholo.manipulator.model import MobileManipulator
+from nonholo.manipulator.nonideal import DisturbedManipulator
+from nonholo.models.actuator import Actuator
+from nonholo.models.disturbance import TorqueDisturbance
 
-__all__ = ["UncertainPlant", "load", "main", "metrics", "run"]
+__all__ = ["is_study", "load", "main", "metrics", "run", "select", "write"]
 
 COLUMNS = (
     "controller",
@@ -62,30 +64,6 @@ COLUMNS = (
     "rms_position_error",
     "torque_variation",
 )
-
-
-@dataclass(frozen=True, eq=False)
-class UncertainPlant(MobileManipulator):
-    r"""A mobile manipulator whose actuators clip and are disturbed.
-
-    :math:`\tau_\mathrm{applied} = \mathrm{clip}(\tau, -\tau_\max, \tau_\max) + a\sin(2\pi f t)`.
-    """
-
-    torque_limits: Any = None
-    disturbance: Any = None
-    disturbance_frequency: float = 1.0
-
-    def applied_torque(self, t: Any, q: np.ndarray, nu: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        """The clipped, disturbed torque reaching wheels and joints."""
-        out = np.asarray(tau, dtype=float)
-        if self.torque_limits is not None:
-            lim = np.asarray(self.torque_limits, dtype=float)
-            out = np.clip(out, -lim, lim)
-        if self.disturbance is not None:
-            out = out + np.asarray(self.disturbance) * math.sin(
-                2 * math.pi * self.disturbance_frequency * float(t)
-            )
-        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,6 +97,104 @@ def _numbers(
     if not np.all(np.isfinite(arr)) or np.any(arr < 0):
         raise ScenarioError(f"{source}: [{table}] {key} = {show(value)}: must be finite and >= 0")
     return arr if size is not None else float(arr)
+
+
+def is_study(path: str | Path) -> bool:
+    """Whether the TOML file at ``path`` is a study of this module: an ``[arm]`` and a ``[robust]``."""
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError):
+        return False
+    return "arm" in data and "robust" in data
+
+
+def select(study: Study, names: Sequence[str]) -> Study:
+    """The study with only the laws ``names`` (in that order); ``computed_torque`` is required.
+
+    Raises
+    ------
+    ValueError
+        For a name that is not a law of :data:`~nonholo.manipulator.robust.ROBUST_LAWS`, or
+        without ``computed_torque`` (the nominal law every ratio is taken to).
+    """
+    for name in names:
+        if name not in study.laws:
+            raise ValueError(
+                f"--controllers: {show(name)} is not a whole-body law of {study.source} "
+                f"(known: {', '.join(study.laws)})"
+            )
+    if "computed_torque" not in names:
+        raise ValueError(
+            "--controllers: must include computed_torque (the nominal law the report's "
+            "ratios are taken to)"
+        )
+    laws = {name: study.laws[name] for name in dict.fromkeys(names)}
+    return Study(study.scenario, study.plant, laws, study.source, study.raw)
+
+
+def write(study: Study, results: dict[str, Any], tmp: Path) -> dict[str, dict[str, float]]:
+    """Write ``metrics.csv``, ``REPORT.md`` and ``errors.png`` into ``tmp``; the metrics."""
+    rows = {name: metrics(res) for name, res in results.items()}
+    (tmp / "metrics.csv").write_text(_csv(rows))
+    (tmp / "REPORT.md").write_text(_report(study, rows))
+    _figure(results, tmp / "errors.png")
+    return rows
+
+
+def _uncertain_plant(
+    source: str,
+    true: MobileManipulator,
+    limits: np.ndarray | None,
+    amplitude: np.ndarray | None,
+    frequency: float,
+) -> DisturbedManipulator:
+    r"""The true plant with the study's actuator terms, as the core's own plant terms.
+
+    :math:`\tau_\mathrm{applied} = \mathrm{clip}(\tau, -\tau_\max, \tau_\max)
+    + a\sin(2\pi f t)`: the wheels' limits are an :class:`~nonholo.models.Actuator`, the
+    joints' are :class:`~nonholo.manipulator.nonideal.DisturbedManipulator`'s
+    ``joint_torque_limit``, and the sinusoid is a :class:`~nonholo.models.TorqueDisturbance`
+    on the wheels and one on the first two joints, so the plant has a compiled form.
+    """
+    n = true.n_joints
+    kw: dict[str, Any] = {}
+    if limits is not None:
+        if np.any(limits <= 0):
+            raise ScenarioError(
+                f"{source}: [uncertainty] torque_limits = {show(limits)}: must be > 0 (N m)"
+            )
+        if limits[0] != limits[1]:
+            raise ScenarioError(
+                f"{source}: [uncertainty] torque_limits = {show(limits)}: the two wheels' "
+                "motors share one limit (the first two numbers must be equal)"
+            )
+        kw["actuator"] = Actuator(torque_limit=float(limits[0]))
+        kw["joint_torque_limit"] = limits[2:]
+    if amplitude is not None:
+        if frequency <= 0:
+            raise ScenarioError(
+                f"{source}: [uncertainty] disturbance_frequency = {show(frequency)}: must be > 0"
+            )
+        if np.any(amplitude[4:] != 0):
+            raise ScenarioError(
+                f"{source}: [uncertainty] disturbance = {show(amplitude)}: the joint "
+                "disturbance acts on the first two joints only; the others must be 0"
+            )
+        joints = np.zeros(2)
+        joints[: min(2, n)] = amplitude[2 : 2 + min(2, n)]
+        kw["wheel_disturbance"] = TorqueDisturbance("sinusoid", amplitude[:2], frequency)
+        kw["joint_disturbance"] = TorqueDisturbance("sinusoid", joints, frequency)
+    return DisturbedManipulator(
+        true.platform,
+        true.arm,
+        mount=true.mount,
+        gravity=true.gravity,
+        payload=true.payload,
+        joint_friction=true.joint_friction,
+        joint_coulomb=true.joint_coulomb,
+        joint_coulomb_width=true.joint_coulomb_width,
+        **kw,
+    )
 
 
 def load(path: str | Path) -> Study:
@@ -200,14 +276,12 @@ def load(path: str | Path) -> Study:
     theta[-2] = num("uncertainty", unc, "friction", float(theta[-2]))
     theta[-1] = num("uncertainty", unc, "coulomb", float(theta[-1]))
     true = R.with_parameters(model, theta)
-    plant = UncertainPlant(
-        true.platform,
-        true.arm,
-        mount=true.mount,
-        gravity=true.gravity,
-        torque_limits=num("uncertainty", unc, "torque_limits", None, nn),
-        disturbance=num("uncertainty", unc, "disturbance", None, nn),
-        disturbance_frequency=num("uncertainty", unc, "disturbance_frequency", 1.0),
+    plant = _uncertain_plant(
+        source,
+        true,
+        num("uncertainty", unc, "torque_limits", None, nn),
+        num("uncertainty", unc, "disturbance", None, nn),
+        num("uncertainty", unc, "disturbance_frequency", 1.0),
     )
     g = {
         k: num("robust", rob, k, d)
@@ -411,12 +485,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"robust_study: {path}: {exc}", file=sys.stderr)
             return 1
         bar.close()
-        rows = {name: metrics(res) for name, res in results.items()}
         try:
             with staged(out, kind="robust_study", scenario=path) as tmp:
-                (tmp / "metrics.csv").write_text(_csv(rows))
-                (tmp / "REPORT.md").write_text(_report(study, rows))
-                _figure(results, tmp / "errors.png")
+                rows = write(study, results, tmp)
         except RunDirError as exc:
             print(f"robust_study: {exc}", file=sys.stderr)
             return 2

@@ -198,7 +198,7 @@ def simulate_manipulator(
         # (time, robot, quantity); numpy's own warnings would only precede that message.
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             try:
-                arrays = _rk4(loop, ref, x0, dt, n_steps, hold, out_idx)
+                arrays = _rk4(loop, ref, x0, dt, n_steps, hold, out_idx)[:2]
             except np.linalg.LinAlgError as exc:  # a stage state overflowed into the solves
                 raise SimulationError(
                     f"simulation became non-finite: {exc} in a stage of an RK4 step (the "
