@@ -43,7 +43,7 @@ from nonholo._validation import (
 )
 from nonholo.controllers.base import KinematicController, TorqueController
 from nonholo.exceptions import SimulationError
-from nonholo.kernels.builder import NotCompilable, compiled_method
+from nonholo.kernels.builder import NotCompilable, compiled_method, loop_parts
 from nonholo.models.kinematic import KinematicPlatform
 from nonholo.models.platform import Platform
 from nonholo.references.base import Reference, RefSample, sample_for
@@ -73,25 +73,15 @@ class _DynamicLoop:
 
     def compiled_parts(self) -> tuple[Any, Any]:
         """``(make_rate, make_control)`` for :func:`nonholo.kernels.compose.compose`."""
-        rate = compiled_method(self.plant, "compile_rate", "kinematics", "forward_dynamics")
-        applied = compiled_method(self.plant, "compile_applied_torque", "applied_torque")
-        output = compiled_method(self.controller, "compile_output", "output")
-        if rate is None or applied is None:
+        if compiled_method(self.plant, "compile_applied_torque", "applied_torque") is None:
             raise NotCompilable(f"plant {type(self.plant).__name__} has no compiled form")
-        if output is None:
-            raise NotCompilable(
-                f"controller {type(self.controller).__name__} has no compiled form"
-            )
-
-        def make_control(b: Any) -> Any:
-            emit = output(b)
-            if emit is None:
-                raise NotCompilable(
-                    f"controller {_describe(self.controller)} has a part with no compiled form"
-                )
-            return emit
-
-        return rate, make_control
+        return loop_parts(
+            self.plant,
+            ("compile_rate", "kinematics", "forward_dynamics"),
+            self.controller,
+            ("compile_output", "output"),
+            name=_describe(self.controller),
+        )
 
     def rate(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         q, V = x[:, :3], x[:, 3:5]
@@ -137,25 +127,14 @@ class _KinematicLoop:
 
     def compiled_parts(self) -> tuple[Any, Any]:
         """``(make_rate, make_control)`` for :func:`nonholo.kernels.compose.compose`."""
-        rate = compiled_method(self.plant, "compile_rate", "kinematics")
-        command = compiled_method(self.controller, "compile_command", "command")
-        if rate is None:
-            raise NotCompilable(f"plant {type(self.plant).__name__} has no compiled form")
-        if command is None:
-            raise NotCompilable(
-                f"controller {type(self.controller).__name__} has no compiled form"
-            )
-        d = self.plant.com_offset
-
-        def make_control(b: Any) -> Any:
-            emit = command(b, d)
-            if emit is None:
-                raise NotCompilable(
-                    f"controller {_describe(self.controller)} has a part with no compiled form"
-                )
-            return emit
-
-        return rate, make_control
+        return loop_parts(
+            self.plant,
+            ("compile_rate", "kinematics"),
+            self.controller,
+            ("compile_command", "command"),
+            self.plant.com_offset,
+            name=_describe(self.controller),
+        )
 
     def rate(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         return self.plant.kinematics(x, u)

@@ -23,7 +23,7 @@ import numpy as np
 
 from nonholo.kernels.jit import _OPTIONS, kernel
 
-__all__ = ["Builder", "NotCompilable", "compiled_method", "copy2", "law_emitters"]
+__all__ = ["Builder", "NotCompilable", "compiled_method", "copy2", "law_emitters", "loop_parts"]
 
 #: Rows of the reference block at one time: position, heading, its cosine and sine, V_r, dV_r.
 REF_X, REF_Y, REF_TH, REF_COS, REF_SIN, REF_V, REF_W, REF_DV, REF_DW = range(9)
@@ -201,6 +201,44 @@ def compiled_method(obj: Any, compiled_name: str, *numpy_names: str) -> Any:
     if owner is None or any(_owner(type(obj), name) is not owner for name in numpy_names):
         return None
     return getattr(obj, compiled_name)
+
+
+def loop_parts(
+    plant: Any,
+    rate_names: tuple[str, ...],
+    controller: Any,
+    control_names: tuple[str, ...],
+    *control_args: Any,
+    name: str | None = None,
+) -> tuple[Any, Any]:
+    """``(make_rate, make_control)`` of a closed loop for :func:`~nonholo.kernels.compose.compose`.
+
+    ``rate_names`` and ``control_names`` are the compiled method and its numpy twins
+    (:func:`compiled_method`) of the plant and of the controller; ``control_args`` are passed
+    to the controller's compiled method after the builder. ``name`` is the controller's name
+    in the message of a part without a compiled form.
+
+    Raises
+    ------
+    NotCompilable
+        Naming the plant or the controller without a compiled form.
+    """
+    rate = compiled_method(plant, *rate_names)
+    control = compiled_method(controller, *control_names)
+    if rate is None:
+        raise NotCompilable(f"plant {type(plant).__name__} has no compiled form")
+    if control is None:
+        raise NotCompilable(f"controller {type(controller).__name__} has no compiled form")
+
+    def make_control(b: Builder) -> Any:
+        emit = control(b, *control_args)
+        if emit is None:
+            raise NotCompilable(
+                f"controller {name or type(controller).__name__} has a part with no compiled form"
+            )
+        return emit
+
+    return rate, make_control
 
 
 def law_emitters(

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from nonholo.kernels.builder import NotCompilable, compiled_method
+from nonholo.kernels.builder import loop_parts
 from nonholo.manipulator.references import MM_REF_ROWS, WholeBodySample
 
 __all__ = ["ManipulatorLoop"]
@@ -63,24 +63,12 @@ class ManipulatorLoop:
 
     def compiled_parts(self) -> tuple[Any, Any]:
         """``(make_rate, make_control)`` for :func:`nonholo.kernels.compose.compose`."""
-        rate = compiled_method(self.plant, "compile_rate", "kinematics", "forward_dynamics")
-        output = compiled_method(self.controller, "compile_output", "output")
-        if rate is None:
-            raise NotCompilable(f"plant {type(self.plant).__name__} has no compiled form")
-        if output is None:
-            raise NotCompilable(
-                f"controller {type(self.controller).__name__} has no compiled form"
-            )
-
-        def make_control(b: Any) -> Any:
-            emit = output(b)
-            if emit is None:
-                raise NotCompilable(
-                    f"controller {type(self.controller).__name__} has a part with no compiled form"
-                )
-            return emit
-
-        return rate, make_control
+        return loop_parts(
+            self.plant,
+            ("compile_rate", "kinematics", "forward_dynamics"),
+            self.controller,
+            ("compile_output", "output"),
+        )
 
     def reference_table(self, reference: Any, dt: float, n_steps: int) -> np.ndarray:
         """The whole-body block on the half-step grid, shape (1, 2 n_steps + 1, MM_REF_ROWS)."""
