@@ -251,6 +251,7 @@ def test_compare_runs_the_new_controllers_and_reports_their_metrics():
     metrics = comparison_metrics(results)
     for name in names:
         row = metrics[name]
-        assert set(METRICS) - set(row) == {"attraction_min", "attraction_max"}
+        # no obstacles in this scenario: no clearance; no --attraction: no radii
+        assert set(METRICS) - set(row) == {"attraction_min", "attraction_max", "min_clearance"}
         assert all(np.isfinite(row[k]) for k in row if k != "settling_time")
         assert row["actuator_energy"] > 0 and row["peak_torque"] > 0
