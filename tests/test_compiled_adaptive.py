@@ -13,6 +13,7 @@ import pytest
 
 import nonholo as nh
 from nonholo.controllers import AdaptiveBackstepping, NeuralCompensator, VelocityGain
+from nonholo.kernels.builder import NotCompilable
 from nonholo.references import Circle, FigureEight
 
 RTOL, ATOL = 1e-10, 1e-12
@@ -26,6 +27,10 @@ def _both(plant, ctrl, ref, q0, V0=None, **kw):
     assert fast.info["kernel"] == "compiled"
     assert slow.info["kernel"] == "numpy"
     return fast, slow
+
+
+def _no_compiled_form(self, *args, **kwargs):
+    raise NotCompilable("the test pins the reference to its numpy samples")
 
 
 def _assert_same(fast, slow) -> None:
@@ -57,7 +62,12 @@ def _q0(ref, d) -> np.ndarray:
 # ---------------------------------------------------------------------- adaptive
 @pytest.mark.slow
 @pytest.mark.parametrize("model", ["physical", "paper"])
-def test_adaptive_loop_with_mismatch_matches_numpy(model: str) -> None:
+def test_adaptive_loop_with_mismatch_matches_numpy(model: str, monkeypatch) -> None:
+    # This loop amplifies rounding ~1e7-fold in 1 s (the estimates ride the faces of their box),
+    # so both paths take the reference's numpy samples: the law under test is the adaptive one;
+    # the figure eight's compiled sampler (its own sine, within 1e-16 of libm) is held to its
+    # numpy form by tests/test_compiled_forms.py.
+    monkeypatch.setattr(FigureEight, "compile_sample", _no_compiled_form)
     plant = _plant(model)
     guess = nh.Platform(
         nh.PlatformParams(mass=10.0, inertia=5.0, com_offset=plant.com_offset, **GEOMETRY),

@@ -806,8 +806,8 @@ def _rk4(
         k3 = loop.rate(t + h2, xm, u)
         xm = x + dt * k3
         if every_stage:
-            u = loop.control(t + dt, xm, ref[2 * k + 2])
-        k4 = loop.rate(t + dt, xm, u)
+            u = loop.control((k + 1) * dt, xm, ref[2 * k + 2])
+        k4 = loop.rate((k + 1) * dt, xm, u)  # (k + 1) dt: the grid's time (half_step_grid)
         x = x + h6 * (k1 + 2.0 * (k2 + k3) + k4)
     if every_stage:
         u_end = loop.control(n_steps * dt, x, ref[2 * n_steps])

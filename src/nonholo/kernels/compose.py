@@ -276,7 +276,7 @@ def compose(
 
     def stage(s: int, control: bool) -> list[str]:
         """RK4 stage s (1..4) for the chunk's robots."""
-        t = ("t", "t + h2", "t + h2", "t + dt")[s - 1]
+        t = ("t", "t + h2", "t + h2", "(k + 1) * dt")[s - 1]
         lines = []
         if s == 1:
             lines += [f"for j in range({width}):"]
@@ -383,7 +383,7 @@ def compose_sampled(
     functions += _function("stage_r", "t", rate_lines, rows, width)
     stages = []
     for s in (1, 2, 3, 4):
-        t = ("t", "t + h2", "t + h2", "t + dt")[s - 1]
+        t = ("t", "t + h2", "t + h2", "(k + 1) * dt")[s - 1]
         if b.time_terms and s != 3:
             stages.append(f"load_time(W, m, time_tab, time_idx, lo, 2 * k + {(0, 1, 1, 2)[s - 1]})")
         stages.append(f"stage_r(Wf, {t}, arrays)")
@@ -605,7 +605,12 @@ def _time_loader(terms: list[TimeTerm], width: int) -> str:
 
 
 def half_step_grid(dt: float, n_steps: int) -> np.ndarray:
-    """The loop's stage times ``k dt`` and ``k dt + dt / 2`` (computed as the loop does)."""
+    """The loop's stage times ``k dt`` and ``k dt + dt / 2`` (computed as the loop does).
+
+    The last stage of step k runs at ``(k + 1) dt``, not ``k dt + dt`` (which can differ in the
+    last bit), so that a tabulated time-only term gives the robot the same numbers as the
+    term evaluated in the loop (a Monte Carlo batch equals its robots run alone, bit for bit).
+    """
     t = np.empty(2 * n_steps + 1)
     whole = np.arange(n_steps + 1) * dt
     t[0::2] = whole
