@@ -63,6 +63,24 @@ def _state(rng: np.random.Generator, model: Any, nz: int) -> dict[str, np.ndarra
     }
 
 
+COND = 20.0
+
+
+def _away_from_singularities(rng: np.random.Generator, obj: Any, s: dict[str, np.ndarray]) -> None:
+    """Redraw the arm angles of robots where a law defined away from the arm's singularities
+    (it has ``task_condition``: the whole-body laws of ``robust``) meets ``cond(J_a) > COND``;
+    near them the command's rounding grows as the condition number squared, in either form."""
+    if not hasattr(obj, "task_condition"):
+        return
+    q = s["q"]
+    for _ in range(1000):
+        bad = obj.task_condition(q) > COND
+        if not bad.any():
+            return
+        q[bad, 3:] = rng.uniform(-2, 2, (int(bad.sum()), q.shape[1] - 3))
+    raise AssertionError(f"{type(obj).__name__}: no arm configuration with cond(J_a) <= {COND}")
+
+
 def _sample(ref: np.ndarray) -> WholeBodySample:
     ee = EESample(ref[:, 9:12], ref[:, 12:15], ref[:, 15:18])
     return WholeBodySample(ee, RefSample(ref[:, :3], ref[:, 5:7], ref[:, 7:9]))
@@ -151,6 +169,7 @@ def test_compiled_form_equals_numpy_form(cls: type, name: str) -> None:
     rng = np.random.default_rng(zlib.crc32(f"{cls.__name__}.{name}".encode()))
     obj = cls.example(rng, N)
     s = _state(rng, _model(obj), getattr(obj, "n_states", 0))
+    _away_from_singularities(rng, obj, s)
     inputs, expected, make = _forms(obj, s, name)
     X = np.concatenate([s[k] for k in inputs], axis=1)
     if name == "compile_applied_torque" and make(_Probe()) is None:

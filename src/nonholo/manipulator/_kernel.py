@@ -48,6 +48,7 @@ __all__ = [
     "ee_acceleration",
     "frames",
     "frames_rows",
+    "friction",
     "generalised_input",
     "kinematics",
     "matvec",
@@ -292,7 +293,18 @@ def reduced(W, j, q, nu, g, n, f, s, M, h):
         )
         for k in range(n):
             W[M + (2 + k) * nn + c, j] = W[MS + (3 + k) * nn + c, j]
-    # wheel friction, Bbar tau_f(Bbar^T V) (Platform.reduced_friction)
+    friction(W, j, nu, g, n, h)
+
+
+@kernel
+def friction(W, j, nu, g, n, h):
+    r"""Add the reduced friction at ``nu`` to the 2 + n rows at ``h`` (``_reduced_friction``).
+
+    The wheels' viscous and smoothed Coulomb friction :math:`\bar B\tau_f(\bar B^TV)`
+    (Eq. (8), ``Platform.reduced_friction``), then the same law on each joint rate.
+    """
+    t = g + G_STRIDE * n
+    v, w = W[nu, j], W[nu + 1, j]
     rho, R = W[t + T_RHO, j], W[t + T_R, j]
     b1 = W[t + T_KF, j] * v
     b2 = W[t + T_KR2, j] * w

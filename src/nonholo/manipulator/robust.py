@@ -90,6 +90,7 @@ References
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -97,12 +98,35 @@ import numpy as np
 
 from nonholo._validation import show
 from nonholo.controllers.base import KinematicController, TorqueController, TorqueOutput
+from nonholo.kernels.builder import Builder, compiled_method
+from nonholo.kernels.jit import kernel
+from nonholo.kernels.mathlib import sincos
+from nonholo.manipulator import _kernel as K
+from nonholo.manipulator._kernel import (
+    F_C,
+    F_HEAD,
+    F_I,
+    F_O,
+    F_R,
+    F_STRIDE,
+    F_Z,
+    G_MASS,
+    G_STRIDE,
+    T_D,
+    T_IB,
+    T_MB,
+    T_R,
+    T_RHO,
+    T_ROWS,
+    T_WC,
+    rnea,
+)
 from nonholo.manipulator.arm import PlanarArm
 from nonholo.manipulator.controllers import _gain, _mv, _nonneg
 from nonholo.manipulator.dynamics import end_effector_acceleration, inverse_dynamics
 from nonholo.manipulator.kinematics import Frames
 from nonholo.manipulator.model import MobileManipulator
-from nonholo.manipulator.references import WholeBodySample
+from nonholo.manipulator.references import EE_P, EE_PD, EE_PDD, WholeBodySample
 from nonholo.models.platform import Platform
 
 __all__ = [
@@ -527,6 +551,103 @@ class ComputedTorque(TorqueController):
         )
         return TorqueOutput(self.model.torques_for(u), nu_c, np.zeros((*s.shape[:-1], 0)))
 
+    def task_condition(self, q: np.ndarray) -> np.ndarray:
+        r"""2-norm condition number of the arm's task Jacobian :math:`J_a` at ``q``, (...,).
+
+        The command divides by :math:`J_a` twice (:math:`\nu_c` and :math:`\dot\nu_c`, whose
+        :math:`\dot J\nu_c` is quadratic in :math:`\nu_c`): rounding grows about as its square.
+        """
+        k = self.model.task_dim
+        return np.linalg.cond(self.model.task_jacobian(np.asarray(q, dtype=float))[..., 2 : 2 + k])
+
+    # -------------------------------------------------------------- compiled form
+    @classmethod
+    def _example_args(cls, rng: np.random.Generator, n: int) -> dict[str, Any]:
+        """A random planar model with ``n = task_dim`` and a random velocity-gain platform law."""
+        from nonholo.controllers.velocity_gain import VelocityGain
+
+        while True:
+            model = MobileManipulator.example(rng, n)
+            if isinstance(model.arm, PlanarArm) and model.n_joints == model.task_dim:
+                break
+        return {
+            "model": model, "kinematic": VelocityGain.example(rng, n),
+            "lam": float(rng.uniform(1, 10)), "kv": float(rng.uniform(2, 20)),
+        }  # fmt: skip
+
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> ComputedTorque:
+        """A random law on a random planar model, for the form tests."""
+        return cls(**cls._example_args(rng, n))
+
+    def _compile_command(self, b: Builder) -> Any:
+        """Compiled :meth:`command` and :func:`passivity_torque`, or None (no compiled platform law).
+
+        Returns ``(command, torque, r)``: ``command(t, x, ref)`` writes ``nu_c, nu_c_dot, s`` at
+        ``r.nuc, r.nucd, r.s`` (and the frames at ``r.f``); ``torque(x, xr, a, out)`` writes
+        :math:`T(q, \nu, x, a)` (``nu_c`` at ``xr``) at ``out``, after ``command``.
+        """
+        rate = compiled_method(self.kinematic, "compile_command_rate", "command_rate")
+        if rate is None:
+            return None
+        m = self.model
+        nq, nn, n, k = m.n_q, m.n_nu, m.n_joints, m.task_dim
+        emit_rate = rate(b, m.com_offset)
+        r = _Rows(b, m)
+        r.prm = b.params(self.lam, *self.K_D)  # lam, then K_D
+        gs = 1.0 if m.gravity and not isinstance(m.arm, PlanarArm) else 0.0
+        g, f, zero, qp, qm, acc = r.g, r.f, r.zero, r.qp, r.qm, r.acc
+
+        def command(t: str, x: int, ref: int) -> None:
+            emit_rate(t, x, x + nq, ref, r.vc)  # V_c, V_c_dot: the paper's Eq. (14)
+            b.call(K.frames, x, g, n, f)
+            b.call(K.task, x, x + nq, g, n, f, r.p, r.J, r.dr)
+            b.call(_velocity_command, ref, r.vc, r.p, r.J, r.prm, nn, k, r.nuc, r.lu)
+            b.call(_polar, x, x + nq, r.nuc, zero, g, n, qp, qm, acc)  # Jdot nu_c, polarised
+            b.call(K.ee_acceleration, x, f, g, n, qp, acc, r.jd)
+            b.call(K.ee_acceleration, x, f, g, n, qm, zero, r.jd + 3)
+            b.call(_command_rate, x + nq, ref, r.vc, r.J, r.jd, r.prm, nn, k, r.nuc, r.nucd, r.s,
+                   r.lu)  # fmt: skip
+
+        def torque(x: int, xr: int, a: int, out: int) -> None:
+            b.call(_polar, x, x + nq, xr, a, g, n, qp, qm, acc)
+            b.call(K.rnea, x, f, g, n, qp, acc, gs, r.rs, r.r1)
+            b.call(K.rnea, x, f, g, n, qm, zero, 0.0, r.rs, r.r2)
+            b.call(_project, x, r.r1, r.r2, g, n, out)
+            b.call(K.friction, x + nq, g, n, out)
+
+        return command, torque, r
+
+    def _compile_robust(self, b: Builder, r: Any) -> Any:
+        """Emitter ``robust(x)`` of the robust term ``w`` at ``r.w`` (None: ``w = 0``)."""
+        del b, r
+        return None
+
+    def compile_output(self, b: Builder) -> Any:
+        """Compiled twin of :meth:`output`: ``emit(t, x, ref, out)`` writes ``tau, V_c``.
+
+        None when the platform's velocity law has no compiled ``command_rate``.
+        """
+        parts = self._compile_command(b)
+        if parts is None:
+            return None
+        command, torque, r = parts
+        nn = self.model.n_nu
+        robust = self._compile_robust(b, r)
+
+        def emit(t: str, x: int, ref: int, out: int) -> None:
+            command(t, x, ref)
+            torque(x, r.nuc, r.nucd, r.T)
+            if robust is None:
+                b.call(_law_torque, r.T, r.prm + 1, r.s, -1, nn, r.u)
+            else:
+                robust(x)
+                b.call(_law_torque, r.T, r.prm + 1, r.s, r.w, nn, r.u)
+            b.call(K.torques_for, r.u, r.g, self.model.n_joints, out)
+            b.call(K.copy, r.nuc, out + nn, nn)
+
+        return emit
+
 
 @dataclass(frozen=True, eq=False)
 class _Bounded(ComputedTorque):
@@ -552,6 +673,33 @@ class _Bounded(ComputedTorque):
         r""":math:`\rho(q, \nu, \nu_c, \dot\nu_c) \ge |\Delta|` (:func:`uncertainty_bound`), (...,)."""
         Y = regressor(self.model, q, nu, nu_c, nu_c_dot)
         return uncertainty_bound(Y, self.parameter_bound, self.disturbance_bound, self.metric)
+
+    @classmethod
+    def _example_args(cls, rng: np.random.Generator, n: int) -> dict[str, Any]:
+        args = super()._example_args(rng, n)
+        theta = parameters(args["model"])
+        args["parameter_bound"] = rng.uniform(0, 0.5, theta.size) * np.abs(theta)
+        args["disturbance_bound"] = float(rng.uniform(0, 2))
+        return args
+
+    def _compile_bound(self, b: Builder, r: Any) -> Any:
+        """Emitter ``bound(x)``: the regressor at ``r.Y`` and :math:`\rho` at ``r.rho``."""
+        m = self.model
+        nq, nn, n = m.n_q, m.n_nu, m.n_joints
+        r.regressor_rows(b)
+        P = len(parameter_names(m))
+        sqrt_d = np.sqrt(self.metric)
+        d_term = self.disturbance_bound / np.sqrt(np.min(self.metric))
+        c = b.params(*sqrt_d, *self.parameter_bound, d_term)
+        rho = b.scratch(1)
+        r.rho = rho
+
+        def bound(x: int) -> None:
+            b.call(_regressor, x, x + nq, r.g, r.f, n, r.gu, r.fu, r.rs, r.qp, r.qm, r.acc,
+                   r.zero, r.r1, r.r2, r.Y)  # fmt: skip
+            b.call(_bound, r.Y, c, nn, P, rho)
+
+        return bound
 
 
 @dataclass(frozen=True, eq=False)
@@ -599,6 +747,25 @@ class RobustDampingWholeBody(_Bounded):
         """:math:`\\kappa\\rho^2 Ds`."""
         rho = self.bound(q, nu, nu_c, nu_c_dot)
         return self.kappa * (rho * rho)[..., None] * self.metric * s
+
+    @classmethod
+    def _example_args(cls, rng: np.random.Generator, n: int) -> dict[str, Any]:
+        return {**super()._example_args(rng, n), "kappa": float(rng.uniform(0.01, 2))}
+
+    def _compile_robust(self, b: Builder, r: Any) -> Any:
+        bound = self._compile_bound(b, r)
+        c = b.params(self.kappa, *self.metric)
+        nn = self.model.n_nu
+
+        def robust(x: int) -> None:
+            bound(x)
+            b.call(_damping_term, r.rho, c, r.s, nn, r.w)
+
+        return robust
+
+    def compile_output(self, b: Builder) -> Any:
+        """Compiled twin of :meth:`output`: :meth:`ComputedTorque.compile_output` with this ``w``."""
+        return super().compile_output(b)
 
 
 @dataclass(frozen=True, eq=False)
@@ -648,6 +815,26 @@ class SlidingModeWholeBody(_Bounded):
         rho = self.bound(q, nu, nu_c, nu_c_dot)
         norm = np.maximum(np.sqrt(np.sum(self.metric * s * s, axis=-1)), self.epsilon)
         return ((rho + self.eta) / norm)[..., None] * self.metric * s
+
+    @classmethod
+    def _example_args(cls, rng: np.random.Generator, n: int) -> dict[str, Any]:
+        args = super()._example_args(rng, n)
+        return {**args, "eta": float(rng.uniform(0.1, 3)), "epsilon": float(rng.uniform(0.05, 2))}
+
+    def _compile_robust(self, b: Builder, r: Any) -> Any:
+        bound = self._compile_bound(b, r)
+        c = b.params(self.eta, self.epsilon, *self.metric)
+        nn = self.model.n_nu
+
+        def robust(x: int) -> None:
+            bound(x)
+            b.call(_sliding_term, r.rho, c, r.s, nn, r.w)
+
+        return robust
+
+    def compile_output(self, b: Builder) -> Any:
+        """Compiled twin of :meth:`output`: :meth:`ComputedTorque.compile_output` with this ``w``."""
+        return super().compile_output(b)
 
     def reaching_time(self, W0: float, lam_min: float, lam_max: float) -> float:
         """:math:`t_r` of the class docstring (s) for :math:`W(0)` and the eigenvalue bounds."""
@@ -722,6 +909,38 @@ class AdaptiveWholeBody(ComputedTorque):
         u = _mv(Y, np.asarray(z, dtype=float)) + self.K_D * s
         z_dot = self.adaptation_gains * np.einsum("...ij,...i->...j", Y, s)
         return TorqueOutput(self.model.torques_for(u), nu_c, z_dot)
+
+    @classmethod
+    def _example_args(cls, rng: np.random.Generator, n: int) -> dict[str, Any]:
+        args = super()._example_args(rng, n)
+        P = len(parameter_names(args["model"]))
+        return {**args, "adaptation_gains": rng.uniform(0.1, 10, P)}
+
+    def compile_output(self, b: Builder) -> Any:
+        """Compiled twin of :meth:`output`: ``emit(t, x, ref, out)`` writes ``tau, V_c, z_dot``.
+
+        None when the platform's velocity law has no compiled ``command_rate``.
+        """
+        parts = self._compile_command(b)
+        if parts is None:
+            return None
+        command, _, r = parts
+        m = self.model
+        nq, nn, n = m.n_q, m.n_nu, m.n_joints
+        P = self.n_states
+        r.regressor_rows(b)
+        gam = b.params(*self.adaptation_gains)
+
+        def emit(t: str, x: int, ref: int, out: int) -> None:
+            command(t, x, ref)
+            b.call(_polar, x, x + nq, r.nuc, r.nucd, r.g, n, r.qp, r.qm, r.acc)
+            b.call(_regressor, x, x + nq, r.g, r.f, n, r.gu, r.fu, r.rs, r.qp, r.qm, r.acc,
+                   r.zero, r.r1, r.r2, r.Y)  # fmt: skip
+            b.call(_adaptive_law, r.Y, x + nq + nn, r.prm + 1, r.s, gam, nn, P, r.u, out + 2 * nn)
+            b.call(K.torques_for, r.u, r.g, n, out)
+            b.call(K.copy, r.nuc, out + nn, nn)
+
+        return emit
 
 
 @dataclass(frozen=True, eq=False)
@@ -828,6 +1047,45 @@ class NeuralWholeBody(ComputedTorque):
         )
         return TorqueOutput(self.model.torques_for(u), nu_c, W_dot.reshape((*W_dot.shape[:-2], -1)))
 
+    @classmethod
+    def _example_args(cls, rng: np.random.Generator, n: int) -> dict[str, Any]:
+        args = super()._example_args(rng, n)
+        return {
+            **args, "n_centres": int(rng.integers(1, 9)), "width": float(rng.uniform(0.5, 2)),
+            "learning_rate": float(rng.uniform(1, 100)), "kappa_e": float(rng.uniform(0.01, 1)),
+            "velocity_scale": float(rng.uniform(0.5, 2)),
+            "acceleration_scale": float(rng.uniform(1, 4)), "seed": int(rng.integers(0, 100)),
+        }  # fmt: skip
+
+    def compile_output(self, b: Builder) -> Any:
+        """Compiled twin of :meth:`output`: ``emit(t, x, ref, out)`` writes ``tau, V_c, z_dot``.
+
+        None when the platform's velocity law has no compiled ``command_rate``.
+        """
+        parts = self._compile_command(b)
+        if parts is None:
+            return None
+        command, torque, r = parts
+        m = self.model
+        nq, nn, n, nc = m.n_q, m.n_nu, m.n_joints, self.n_centres
+        n_in = self.centres.shape[1]
+        c = b.params(
+            np.pi, self.velocity_scale, self.acceleration_scale, 2.0 * self.width**2,
+            self.learning_rate, self.kappa_e, *self.centres.ravel(),
+        )  # fmt: skip
+        feat, xin = b.scratch(nc), b.scratch(n_in)
+
+        def emit(t: str, x: int, ref: int, out: int) -> None:
+            command(t, x, ref)
+            torque(x, r.nuc, r.nucd, r.T)
+            b.call(_features, x, x + nq, r.nucd, c, n, nn, nc, xin, feat)
+            b.call(_neural_law, r.T, x + nq + nn, feat, r.prm + 1, r.s, c, nn, nc, r.u,
+                   out + 2 * nn)  # fmt: skip
+            b.call(K.torques_for, r.u, r.g, n, out)
+            b.call(K.copy, r.nuc, out + nn, nn)
+
+        return emit
+
 
 #: The whole-body laws by their names in a comparison.
 ROBUST_LAWS: dict[str, type[ComputedTorque]] = {
@@ -840,3 +1098,298 @@ ROBUST_LAWS: dict[str, type[ComputedTorque]] = {
         NeuralWholeBody,
     )
 }
+
+
+# ---------------------------------------------------------------------- compiled forms
+class _Rows:
+    """Rows one whole-body law's compiled form works in (one robot's column of the table)."""
+
+    def __init__(self, b: Builder, m: MobileManipulator) -> None:
+        nq, nn, n, k = m.n_q, m.n_nu, m.n_joints, m.task_dim
+        self.n = n
+        self.g = m.pack(b)
+        self.zero = b.params(*np.zeros(nq))  # never written: zero velocities and accelerations
+        self.f = b.scratch(K.frames_rows(n))
+        self.p, self.J, self.dr, self.jd = (
+            b.scratch(3),
+            b.scratch(3 * nn),
+            b.scratch(3),
+            b.scratch(6),
+        )
+        self.vc = b.scratch(4)
+        self.nuc, self.nucd, self.s = b.scratch(nn), b.scratch(nn), b.scratch(nn)
+        self.lu = b.scratch(k * k + k)
+        self.qp, self.qm, self.acc = b.scratch(nq), b.scratch(nq), b.scratch(nq)
+        self.rs, self.r1, self.r2 = b.scratch(9 * n), b.scratch(nq), b.scratch(nq)
+        self.T, self.w, self.u = b.scratch(nn), b.scratch(nn), b.scratch(nn)
+
+    def regressor_rows(self, b: Builder) -> None:
+        """Scratch of :func:`_regressor`: the unit bodies' geometry and frames, and ``Y``."""
+        n = self.n
+        self.gu = b.scratch(K.geometry_rows(n))
+        self.fu = b.scratch(K.frames_rows(n))
+        self.Y = b.scratch((2 + n) * (4 + 3 * n))
+
+
+@kernel
+def _solve_block(W, j, A, lda, c0, rhs, m, out, work):
+    """``out = A_blk^-1 rhs``: the m x m block of columns ``c0 ..`` of the row-major ``A``
+    (row stride ``lda``), by Gaussian elimination with partial pivoting (as LAPACK's gesv,
+    ``np.linalg.solve``); ``work`` holds m*m rows, ``out`` must not overlap ``rhs``."""
+    for r in range(m):
+        for c in range(m):
+            W[work + r * m + c, j] = W[A + r * lda + c0 + c, j]
+        W[out + r, j] = W[rhs + r, j]
+    for c in range(m):
+        piv = c
+        big = abs(W[work + c * m + c, j])
+        for r in range(c + 1, m):
+            if abs(W[work + r * m + c, j]) > big:
+                piv, big = r, abs(W[work + r * m + c, j])
+        if piv != c:
+            for i in range(m):
+                a = W[work + c * m + i, j]
+                W[work + c * m + i, j] = W[work + piv * m + i, j]
+                W[work + piv * m + i, j] = a
+            a = W[out + c, j]
+            W[out + c, j] = W[out + piv, j]
+            W[out + piv, j] = a
+        for r in range(c + 1, m):
+            l = W[work + r * m + c, j] / W[work + c * m + c, j]  # noqa: E741
+            for i in range(c + 1, m):
+                W[work + r * m + i, j] -= l * W[work + c * m + i, j]
+            W[out + r, j] -= l * W[out + c, j]
+    for r in range(m - 1, -1, -1):
+        acc = W[out + r, j]
+        for i in range(r + 1, m):
+            acc -= W[work + r * m + i, j] * W[out + i, j]
+        W[out + r, j] = acc / W[work + r * m + r, j]
+
+
+@kernel
+def _velocity_command(W, j, ref, vc, p, J, prm, nn, k, nuc, lu):
+    r""":math:`\nu_c = (V_c, J_a^{-1}(\dot p_d + \Lambda e - J_bV_c))` (:meth:`ComputedTorque.command`)."""
+    lam = W[prm, j]
+    v_c, w_c = W[vc, j], W[vc + 1, j]
+    W[nuc, j], W[nuc + 1, j] = v_c, w_c
+    rhs = lu + k * k
+    for r in range(k):
+        e = W[ref + EE_P + r, j] - W[p + r, j]
+        jb = W[J + r * nn, j] * v_c + W[J + r * nn + 1, j] * w_c
+        W[rhs + r, j] = W[ref + EE_PD + r, j] + lam * e - jb
+    _solve_block(W, j, J, nn, 2, rhs, k, nuc + 2, lu)
+
+
+@kernel
+def _command_rate(W, j, nu, ref, vc, J, jd, prm, nn, k, nuc, nucd, s, lu):
+    r""":math:`\dot\nu_c` (the class docstring's rate, :math:`\dot J\nu_c` at ``jd`` as two
+    polarisation terms) and :math:`s = \nu_c - \nu`."""
+    lam = W[prm, j]
+    dv, dw = W[vc + 2, j], W[vc + 3, j]
+    W[nucd, j], W[nucd + 1, j] = dv, dw
+    rhs = lu + k * k
+    for r in range(k):
+        Jnu = 0.0
+        for c in range(nn):
+            Jnu += W[J + r * nn + c, j] * W[nu + c, j]
+        e_dot = W[ref + EE_PD + r, j] - Jnu
+        jb = W[J + r * nn, j] * dv + W[J + r * nn + 1, j] * dw
+        jdx = W[jd + r, j] - W[jd + 3 + r, j]
+        W[rhs + r, j] = W[ref + EE_PDD + r, j] + lam * e_dot - jdx - jb
+    _solve_block(W, j, J, nn, 2, rhs, k, nucd + 2, lu)
+    for c in range(nn):
+        W[s + c, j] = W[nuc + c, j] - W[nu + c, j]
+
+
+@kernel
+def _polar(W, j, q, nu, x, a, g, n, qp, qm, acc):
+    r"""``qp = S(nu + x)/2``, ``qm = S(nu - x)/2``, ``acc = S a + Sdot(nu) x`` (3 + n rows each)."""
+    d = W[g + G_STRIDE * n + T_D, j]
+    ct, st = sincos(W[q + 2, j])
+    w = W[nu + 1, j]
+    p0, p1 = W[nu, j] + W[x, j], W[nu + 1, j] + W[x + 1, j]
+    m0, m1 = W[nu, j] - W[x, j], W[nu + 1, j] - W[x + 1, j]
+    W[qp, j], W[qp + 1, j], W[qp + 2, j] = (
+        0.5 * (ct * p0 - d * st * p1),
+        0.5 * (st * p0 + d * ct * p1),
+        0.5 * p1,
+    )
+    W[qm, j], W[qm + 1, j], W[qm + 2, j] = (
+        0.5 * (ct * m0 - d * st * m1),
+        0.5 * (st * m0 + d * ct * m1),
+        0.5 * m1,
+    )
+    a0, a1, x0, x1 = W[a, j], W[a + 1, j], W[x, j], W[x + 1, j]
+    W[acc, j] = (ct * a0 - d * st * a1) + (-st * w * x0 - d * ct * w * x1)
+    W[acc + 1, j] = (st * a0 + d * ct * a1) + (ct * w * x0 - d * st * w * x1)
+    W[acc + 2, j] = a1
+    for i in range(n):
+        W[qp + 3 + i, j] = 0.5 * (W[nu + 2 + i, j] + W[x + 2 + i, j])
+        W[qm + 3 + i, j] = 0.5 * (W[nu + 2 + i, j] - W[x + 2 + i, j])
+        W[acc + 3 + i, j] = W[a + 2 + i, j]
+
+
+@kernel
+def _project(W, j, q, r1, r2, g, n, out):
+    r"""``out = S^T (r1 - r2)`` (2 + n rows from 3 + n)."""
+    d = W[g + G_STRIDE * n + T_D, j]
+    ct, st = sincos(W[q + 2, j])
+    d0, d1, d2 = W[r1, j] - W[r2, j], W[r1 + 1, j] - W[r2 + 1, j], W[r1 + 2, j] - W[r2 + 2, j]
+    W[out, j] = ct * d0 + st * d1
+    W[out + 1, j] = -d * st * d0 + d * ct * d1 + d2
+    for i in range(n):
+        W[out + 2 + i, j] = W[r1 + 3 + i, j] - W[r2 + 3 + i, j]
+
+
+@kernel(inline="never")
+def _regressor(W, j, q, nu, g, f, n, gu, fu, rs, qp, qm, acc, zero, r1, r2, Y):
+    r"""The regressor :math:`Y` (2 + n rows of 4 + 3n, row-major) at the polarised rows of :func:`_polar`.
+
+    Column by column the passivity torque of a chain of unit bodies (:func:`regressor`): the
+    geometry and frames are copied to ``gu``, ``fu``, every body emptied, the column's unit
+    body set, and two Newton-Euler passes run (no gravity: a planar arm's does no work); then
+    the first-moment columns' correction and the wheels' unit friction columns.
+    """
+    nn, P = n + 2, 2 + 3 * n
+    ncol = P + 2
+    rows = G_STRIDE * n + T_ROWS + 2 * n
+    for i in range(rows):
+        W[gu + i, j] = W[g + i, j]
+    for i in range(F_HEAD + F_STRIDE * n + 3):
+        W[fu + i, j] = W[f + i, j]
+    t = g + G_STRIDE * n
+    tu = gu + G_STRIDE * n
+    d = W[t + T_D, j]
+    ct, st = sincos(W[q + 2, j])
+    for col in range(P):
+        W[tu + T_MB, j] = 1.0 if col == 0 else 0.0
+        W[tu + T_IB, j] = 1.0 if col == 1 else 0.0
+        for i in range(n):
+            jf = fu + F_HEAD + F_STRIDE * i
+            kind = col - 2 - 3 * i  # 0: mass, 1: mass one metre along the link, 2: inertia
+            W[gu + G_STRIDE * i + G_MASS, j] = 1.0 if kind == 0 or kind == 1 else 0.0
+            for a in range(3):
+                W[jf + F_C + a, j] = W[jf + F_O + a, j]
+                if kind == 1:
+                    W[jf + F_C + a, j] += W[jf + F_R + 3 * a, j]
+            for a in range(3):
+                for c in range(3):
+                    zz = W[jf + F_Z + a, j] * W[jf + F_Z + c, j] if kind == 2 else 0.0
+                    W[jf + F_I + 3 * a + c, j] = zz
+        rnea(W, j, q, fu, gu, n, qp, acc, 0.0, rs, r1)
+        rnea(W, j, q, fu, gu, n, qm, zero, 0.0, rs, r2)
+        d0, d1, d2 = W[r1, j] - W[r2, j], W[r1 + 1, j] - W[r2 + 1, j], W[r1 + 2, j] - W[r2 + 2, j]
+        W[Y + col, j] = ct * d0 + st * d1
+        W[Y + ncol + col, j] = -d * st * d0 + d * ct * d1 + d2
+        for i in range(n):
+            W[Y + (2 + i) * ncol + col, j] = W[r1 + 3 + i, j] - W[r2 + 3 + i, j]
+    for i in range(n):  # (1, 1, 1) -> the first-moment column
+        c = 2 + 3 * i
+        for r in range(nn):
+            W[Y + r * ncol + c + 1, j] -= W[Y + r * ncol + c, j] + W[Y + r * ncol + c + 2, j]
+    v, w = W[nu, j], W[nu + 1, j]
+    rho, R = W[t + T_RHO, j], W[t + T_R, j]
+    kf = 2.0 / rho**2
+    c1 = math.tanh(((v + R * w) / rho) / W[t + T_WC, j])
+    c2 = math.tanh(((v - R * w) / rho) / W[t + T_WC, j])
+    W[Y + P, j], W[Y + ncol + P, j] = kf * v, kf * R**2 * w
+    W[Y + P + 1, j], W[Y + ncol + P + 1, j] = (c1 + c2) / rho, R * (c1 - c2) / rho
+    for r in range(2, nn):
+        W[Y + r * ncol + P, j] = 0.0
+        W[Y + r * ncol + P + 1, j] = 0.0
+
+
+@kernel
+def _bound(W, j, Y, c, nn, P, rho):
+    r""":math:`\rho = \sum_j|D^{-1/2}Y_{:,j}|\delta_j + \bar d/\sqrt{\min D}` (:func:`uncertainty_bound`).
+
+    ``c``: :math:`\sqrt{D}` (nn rows), :math:`\delta` (P rows), the disturbance term."""
+    acc = 0.0
+    for col in range(P):
+        s2 = 0.0
+        for r in range(nn):
+            y = W[Y + r * P + col, j] / W[c + r, j]
+            s2 += y * y
+        acc += math.sqrt(s2) * W[c + nn + col, j]
+    W[rho, j] = acc + W[c + nn + P, j]
+
+
+@kernel
+def _damping_term(W, j, rho, c, s, nn, w):
+    r""":math:`w = \kappa\rho^2Ds` (``c``: :math:`\kappa`, then D)."""
+    r = W[rho, j]
+    kr = W[c, j] * (r * r)
+    for i in range(nn):
+        W[w + i, j] = kr * W[c + 1 + i, j] * W[s + i, j]
+
+
+@kernel
+def _sliding_term(W, j, rho, c, s, nn, w):
+    r""":math:`w = (\rho + \eta)Ds/\max(|s|_D, \varepsilon)` (``c``: :math:`\eta, \varepsilon`, D)."""
+    n2 = 0.0
+    for i in range(nn):
+        n2 += W[c + 2 + i, j] * W[s + i, j] * W[s + i, j]
+    gain = (W[rho, j] + W[c, j]) / max(math.sqrt(n2), W[c + 1, j])
+    for i in range(nn):
+        W[w + i, j] = gain * W[c + 2 + i, j] * W[s + i, j]
+
+
+@kernel
+def _law_torque(W, j, T, kd, s, w, nn, u):
+    """``u = T + K_D s + w`` (no ``w`` when its row is -1)."""
+    for i in range(nn):
+        W[u + i, j] = W[T + i, j] + W[kd + i, j] * W[s + i, j]
+        if w >= 0:
+            W[u + i, j] += W[w + i, j]
+
+
+@kernel
+def _adaptive_law(W, j, Y, z, kd, s, gam, nn, P, u, zdot):
+    r""":math:`u = Y\hat\theta + K_Ds`, :math:`\dot{\hat\theta} = \Gamma Y^Ts` (:class:`AdaptiveWholeBody`)."""
+    for r in range(nn):
+        acc = 0.0
+        for c in range(P):
+            acc += W[Y + r * P + c, j] * W[z + c, j]
+        W[u + r, j] = acc + W[kd + r, j] * W[s + r, j]
+    for c in range(P):
+        acc = 0.0
+        for r in range(nn):
+            acc += W[Y + r * P + c, j] * W[s + r, j]
+        W[zdot + c, j] = W[gam + c, j] * acc
+
+
+@kernel
+def _features(W, j, q, nu, nucd, c, n, nn, nc, x, out):
+    r"""RBF features :math:`\sigma_i = \exp(-|x - c_i|^2/(2h^2))` (:meth:`NeuralWholeBody.features`).
+
+    ``c``: :math:`\pi, s_\nu, s_a, 2h^2, F, \kappa_e`, then the centres (row-major)."""
+    for i in range(n):
+        W[x + i, j] = W[q + 3 + i, j] / W[c, j]
+    for i in range(nn):
+        W[x + n + i, j] = W[nu + i, j] / W[c + 1, j]
+        W[x + n + nn + i, j] = W[nucd + i, j] / W[c + 2, j]
+    n_in = n + 2 * nn
+    for i in range(nc):
+        d2 = 0.0
+        for a in range(n_in):
+            e = W[x + a, j] - W[c + 6 + i * n_in + a, j]
+            d2 += e * e
+        W[out + i, j] = math.exp(-d2 / W[c + 3, j])
+
+
+@kernel
+def _neural_law(W, j, T, z, sig, kd, s, c, nn, nc, u, zdot):
+    r""":math:`u = \hat T + \hat W^T\sigma + K_Ds`, :math:`\dot{\hat W} = F(\sigma s^T - \kappa_e|s|\hat W)`."""
+    s2 = 0.0
+    for r in range(nn):
+        acc = 0.0
+        for i in range(nc):
+            acc += W[z + i * nn + r, j] * W[sig + i, j]
+        W[u + r, j] = (W[T + r, j] + acc) + W[kd + r, j] * W[s + r, j]
+        s2 += W[s + r, j] * W[s + r, j]
+    F, ke = W[c + 4, j], W[c + 5, j]
+    ks = ke * math.sqrt(s2)
+    for i in range(nc):
+        for r in range(nn):
+            zi = z + i * nn + r
+            W[zdot + i * nn + r, j] = F * (W[sig + i, j] * W[s + r, j] - ks * W[zi, j])
