@@ -629,11 +629,12 @@ class ComputedTorque(TorqueController):
         None when the platform's velocity law has no compiled ``command_rate``.
         """
         parts = self._compile_command(b)
-        if parts is None:
+        make_robust = compiled_method(self, "_compile_robust", "robust_term")
+        if parts is None or make_robust is None:  # a robust_term without its compiled twin
             return None
         command, torque, r = parts
         nn = self.model.n_nu
-        robust = self._compile_robust(b, r)
+        robust = make_robust(b, r)
 
         def emit(t: str, x: int, ref: int, out: int) -> None:
             command(t, x, ref)
@@ -763,9 +764,10 @@ class RobustDampingWholeBody(_Bounded):
 
         return robust
 
-    def compile_output(self, b: Builder) -> Any:
-        """Compiled twin of :meth:`output`: :meth:`ComputedTorque.compile_output` with this ``w``."""
-        return super().compile_output(b)
+    # the numpy form and its compiled twin, both ComputedTorque's with this law's w (listed
+    # here so that the compiled-form test finds the class and compiled_method pairs them)
+    output = ComputedTorque.output
+    compile_output = ComputedTorque.compile_output
 
 
 @dataclass(frozen=True, eq=False)
@@ -832,9 +834,10 @@ class SlidingModeWholeBody(_Bounded):
 
         return robust
 
-    def compile_output(self, b: Builder) -> Any:
-        """Compiled twin of :meth:`output`: :meth:`ComputedTorque.compile_output` with this ``w``."""
-        return super().compile_output(b)
+    # the numpy form and its compiled twin, both ComputedTorque's with this law's w (listed
+    # here so that the compiled-form test finds the class and compiled_method pairs them)
+    output = ComputedTorque.output
+    compile_output = ComputedTorque.compile_output
 
     def reaching_time(self, W0: float, lam_min: float, lam_max: float) -> float:
         """:math:`t_r` of the class docstring (s) for :math:`W(0)` and the eigenvalue bounds."""
