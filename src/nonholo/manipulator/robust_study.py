@@ -46,6 +46,7 @@ import numpy as np
 
 from nonholo._validation import show
 from nonholo.exceptions import ScenarioError
+from nonholo.kernels.jit import kernel
 from nonholo.manipulator import robust as R
 from nonholo.manipulator.model import MobileManipulator
 
@@ -86,6 +87,48 @@ class UncertainPlant(MobileManipulator):
                 2 * math.pi * self.disturbance_frequency * float(t)
             )
         return out
+
+    def compile_applied_torque(self, b: Any) -> Any:
+        """Compiled twin of :meth:`applied_torque`: ``emit(t, x, u, out)`` (2 + n rows)."""
+        nn = self.n_nu
+        clip = self.torque_limits is not None
+        dist = self.disturbance is not None
+        lim = np.ones(nn) if not clip else np.asarray(self.torque_limits, dtype=float) * np.ones(nn)
+        amp = np.zeros(nn) if not dist else np.asarray(self.disturbance, dtype=float) * np.ones(nn)
+        c = b.params(2 * math.pi * self.disturbance_frequency, *lim, *amp)
+
+        def emit(t: str, x: Any, u: Any, out: Any) -> None:
+            b.call(_uncertain_torque, u, c, nn, int(clip), int(dist), out, t)
+
+        return emit
+
+    @classmethod
+    def example(cls, rng: np.random.Generator, n: int) -> UncertainPlant:
+        """A random planar plant with random limits and disturbance, for the form tests."""
+        m = MobileManipulator.example(rng, n)
+        nn = m.n_nu
+        return cls(
+            m.platform, m.arm, mount=m.mount, gravity=m.gravity, payload=m.payload,
+            joint_friction=m.joint_friction, joint_coulomb=m.joint_coulomb,
+            joint_coulomb_width=m.joint_coulomb_width,
+            torque_limits=rng.uniform(1, 4, nn) if rng.random() < 0.8 else None,
+            disturbance=rng.uniform(0, 2, nn) if rng.random() < 0.8 else None,
+            disturbance_frequency=float(rng.uniform(0.2, 3)),
+        )  # fmt: skip
+
+
+@kernel
+def _uncertain_torque(W, j, u, c, nn, clip, dist, out, t):
+    """``clip(u, -lim, lim) + a sin(omega t)`` (``c``: omega, the nn limits, the nn amplitudes)."""
+    s = math.sin(W[c, j] * t)
+    for i in range(nn):
+        v = W[u + i, j]
+        if clip:
+            lim = W[c + 1 + i, j]
+            v = min(max(v, -lim), lim)
+        if dist:
+            v = v + W[c + 1 + nn + i, j] * s
+        W[out + i, j] = v
 
 
 @dataclass(frozen=True, eq=False)
