@@ -9,7 +9,7 @@ trajectories (the end effector's path, m). Speed is measured, never asserted.
 
 Usage::
 
-    python benchmarks/bench_robust_laws.py [--reps 3] [--scenario scenarios/mm_robust.toml]
+    python benchmarks/bench_robust_laws.py [--reps 3] [--scenario scenarios/mm_robust.toml] [--laws neural]
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reps", type=int, default=3)
     parser.add_argument("--scenario", default=str(ROOT / "scenarios" / "mm_robust.toml"))
+    parser.add_argument("--laws", default="", help="comma-separated law names [all]")
     args = parser.parse_args(argv)
     study = robust_study.load(args.scenario)
     sc = study.scenario
@@ -45,7 +46,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{Path(args.scenario).name}: compiled (warm, median of {args.reps}) vs numpy, same run")
     print("| law | steps | compiled steps/s | numpy steps/s | speed-up | max |q_c - q_np| |")
     print("|---|---:|---:|---:|---:|---:|")
-    for name in study.laws:
+    for name in args.laws.split(",") if args.laws else study.laws:
         res = run(name, True)  # compiles (or loads) the loop: untimed
         assert res.info["kernel"] == "compiled", res.info.get("kernel_reason")
         steps = round(res.info["t_final"] / res.info["dt"])

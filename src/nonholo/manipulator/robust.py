@@ -618,9 +618,8 @@ class ComputedTorque(TorqueController):
 
         return command, torque, r
 
-    def _compile_robust(self, b: Builder, r: Any) -> Any:
-        """Emitter ``robust(x)`` of the robust term ``w`` at ``r.w`` (None: ``w = 0``)."""
-        del b, r
+    def _robust_kernel(self) -> Any:
+        """The compiled :meth:`robust_term`: ``(kernel, gains)`` of a bounded law; None: ``w = 0``."""
         return None
 
     def compile_output(self, b: Builder) -> Any:
@@ -629,12 +628,12 @@ class ComputedTorque(TorqueController):
         None when the platform's velocity law has no compiled ``command_rate``.
         """
         parts = self._compile_command(b)
-        make_robust = compiled_method(self, "_compile_robust", "robust_term")
-        if parts is None or make_robust is None:  # a robust_term without its compiled twin
+        spec = compiled_method(self, "_robust_kernel", "robust_term")
+        if parts is None or spec is None:  # spec None: a robust_term without its compiled twin
             return None
         command, torque, r = parts
         nn = self.model.n_nu
-        robust = make_robust(b, r)
+        robust = None if spec() is None else self._compile_robust(b, r, *spec())
 
         def emit(t: str, x: int, ref: int, out: int) -> None:
             command(t, x, ref)
@@ -682,6 +681,18 @@ class _Bounded(ComputedTorque):
         args["parameter_bound"] = rng.uniform(0, 0.5, theta.size) * np.abs(theta)
         args["disturbance_bound"] = float(rng.uniform(0, 2))
         return args
+
+    def _compile_robust(self, b: Builder, r: Any, term: Any, gains: tuple[float, ...]) -> Any:
+        """Emitter ``robust(x)``: :math:`\\rho` (:meth:`_compile_bound`), then ``term``'s ``w``."""
+        bound = self._compile_bound(b, r)
+        c = b.params(*gains, *self.metric)
+        nn = self.model.n_nu
+
+        def robust(x: int) -> None:
+            bound(x)
+            b.call(term, r.rho, c, r.s, nn, r.w)
+
+        return robust
 
     def _compile_bound(self, b: Builder, r: Any) -> Any:
         """Emitter ``bound(x)``: the regressor at ``r.Y`` and :math:`\rho` at ``r.rho``."""
@@ -753,16 +764,9 @@ class RobustDampingWholeBody(_Bounded):
     def _example_args(cls, rng: np.random.Generator, n: int) -> dict[str, Any]:
         return {**super()._example_args(rng, n), "kappa": float(rng.uniform(0.01, 2))}
 
-    def _compile_robust(self, b: Builder, r: Any) -> Any:
-        bound = self._compile_bound(b, r)
-        c = b.params(self.kappa, *self.metric)
-        nn = self.model.n_nu
-
-        def robust(x: int) -> None:
-            bound(x)
-            b.call(_damping_term, r.rho, c, r.s, nn, r.w)
-
-        return robust
+    def _robust_kernel(self) -> Any:
+        """The compiled :meth:`robust_term`: its kernel and its gains (then D)."""
+        return _damping_term, (self.kappa,)
 
     # the numpy form and its compiled twin, both ComputedTorque's with this law's w (listed
     # here so that the compiled-form test finds the class and compiled_method pairs them)
@@ -823,16 +827,9 @@ class SlidingModeWholeBody(_Bounded):
         args = super()._example_args(rng, n)
         return {**args, "eta": float(rng.uniform(0.1, 3)), "epsilon": float(rng.uniform(0.05, 2))}
 
-    def _compile_robust(self, b: Builder, r: Any) -> Any:
-        bound = self._compile_bound(b, r)
-        c = b.params(self.eta, self.epsilon, *self.metric)
-        nn = self.model.n_nu
-
-        def robust(x: int) -> None:
-            bound(x)
-            b.call(_sliding_term, r.rho, c, r.s, nn, r.w)
-
-        return robust
+    def _robust_kernel(self) -> Any:
+        """The compiled :meth:`robust_term`: its kernel and its gains (then D)."""
+        return _sliding_term, (self.eta, self.epsilon,)
 
     # the numpy form and its compiled twin, both ComputedTorque's with this law's w (listed
     # here so that the compiled-form test finds the class and compiled_method pairs them)
