@@ -1299,7 +1299,7 @@ def _regressor(W, j, q, nu, g, f, n, gu, fu, rs, qp, qm, acc, zero, r1, r2, Y):
         W[Y + r * ncol + P + 1, j] = 0.0
 
 
-@kernel
+@kernel(inline="never")
 def _bound(W, j, Y, c, nn, P, rho):
     r""":math:`\rho = \sum_j|D^{-1/2}Y_{:,j}|\delta_j + \bar d/\sqrt{\min D}` (:func:`uncertainty_bound`).
 
@@ -1343,7 +1343,7 @@ def _law_torque(W, j, T, kd, s, w, nn, u):
             W[u + i, j] += W[w + i, j]
 
 
-@kernel
+@kernel(inline="never")
 def _adaptive_law(W, j, Y, z, kd, s, gam, nn, P, u, zdot):
     r""":math:`u = Y\hat\theta + K_Ds`, :math:`\dot{\hat\theta} = \Gamma Y^Ts` (:class:`AdaptiveWholeBody`)."""
     for r in range(nn):
@@ -1358,7 +1358,7 @@ def _adaptive_law(W, j, Y, z, kd, s, gam, nn, P, u, zdot):
         W[zdot + c, j] = W[gam + c, j] * acc
 
 
-@kernel
+@kernel(inline="never")
 def _features(W, j, q, nu, nucd, c, n, nn, nc, x, out):
     r"""RBF features :math:`\sigma_i = \exp(-|x - c_i|^2/(2h^2))` (:meth:`NeuralWholeBody.features`).
 
@@ -1377,7 +1377,7 @@ def _features(W, j, q, nu, nucd, c, n, nn, nc, x, out):
         W[out + i, j] = math.exp(-d2 / W[c + 3, j])
 
 
-@kernel
+@kernel(inline="never")
 def _neural_law(W, j, T, z, sig, kd, s, c, nn, nc, u, zdot):
     r""":math:`u = \hat T + \hat W^T\sigma + K_Ds`, :math:`\dot{\hat W} = F(\sigma s^T - \kappa_e|s|\hat W)`."""
     s2 = 0.0
