@@ -37,18 +37,6 @@ def _short(tmp_path: Path, extra: str = "") -> Path:
     return path
 
 
-@pytest.mark.slow
-def test_the_command_writes_one_row_per_law(tmp_path):
-    out = tmp_path / "study"
-    assert S.main([str(_short(tmp_path)), "--out", str(out), "--quiet"]) == 0
-    rows = list(csv.DictReader((out / "metrics.csv").read_text().splitlines()))
-    assert [r["controller"] for r in rows] == list(R.ROBUST_LAWS)
-    assert set(S.COLUMNS) <= set(rows[0])
-    assert all(np.isfinite(float(r["ee_max_error"])) for r in rows)
-    assert (out / "errors.png").stat().st_size > 0
-    assert "ratio to nominal" in (out / "REPORT.md").read_text()
-
-
 def test_a_bad_table_exits_2_naming_the_key(tmp_path, capsys):
     bad = _short(tmp_path).read_text().replace("link_scale = 1.3", "link_scales = 1.3")
     path = tmp_path / "bad.toml"
@@ -61,6 +49,7 @@ def test_a_bad_table_exits_2_naming_the_key(tmp_path, capsys):
     assert "kappa = -0.05" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_compare_routes_a_study_and_names_a_bad_law(tmp_path, capsys):
     from nonholo.cli import main
 
@@ -76,4 +65,7 @@ def test_compare_routes_a_study_and_names_a_bad_law(tmp_path, capsys):
     assert main([*args, "--controllers", "computed_torque,sliding_mode"]) == 0
     rows = list(csv.DictReader((out / "metrics.csv").read_text().splitlines()))
     assert [r["controller"] for r in rows] == ["computed_torque", "sliding_mode"]
+    assert set(S.COLUMNS) <= set(rows[0])
+    assert all(np.isfinite(float(r["ee_max_error"])) for r in rows)
     assert (out / "sliding_mode").is_dir() and (out / "errors.png").stat().st_size > 0
+    assert "ratio to nominal" in (out / "REPORT.md").read_text()
