@@ -26,7 +26,12 @@ def base() -> dict:
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.name)
 def test_shipped_scenarios_load(path: Path) -> None:
-    sc = load_scenario(path)
+    from nonholo.manipulator import robust_study
+
+    if robust_study.is_study(path):  # a manipulator scenario plus [uncertainty] and [robust]
+        sc = robust_study.load(path).scenario
+    else:
+        sc = load_scenario(path)
     assert isinstance(sc.plant, nh.Platform | nh.KinematicPlatform | nh.MobileManipulator)
     assert sc.sim["t_final"] > 0
 
