@@ -714,7 +714,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--controller",
         metavar="NAME",
-        help="run every sample under this nonholo compare controller ([compare.NAME] settings)",
+        help="run every sample under this nonholo compare controller ([compare.NAME] settings); "
+        "for a manipulator scenario a whole-body law of its [robust] table [montecarlo] controller",
     )
     p.set_defaults(func=_cmd_montecarlo)
 

@@ -10,7 +10,8 @@ so every key a scenario file knows (today's and later plant terms or laws) can b
     if its position error :math:`|(e_1, e_2)|` exceeds ``tolerance`` at any output time
     :math:`t \ge` ``settle_by``; ``diverge_above`` [100.0] (m): a sample has *diverged* if the
     simulation became non-finite or its position error ever exceeds this; ``block`` [64]
-    samples per batched run; ``worst`` [5] samples listed per metric in the summary.
+    samples per batched run; ``worst`` [5] samples listed per metric in the summary;
+    ``controller`` [none]: the default of ``--controller``.
 
 Execution
     Samples whose built scenarios differ only in per-robot values (fields annotated
@@ -28,6 +29,21 @@ Controller
     every sample runs under that controller instead of the scenario's own, built from the
     sample's parsed scenario by the builder ``nonholo compare`` uses (so the file's
     ``[compare.<NAME>]`` settings apply); recorded in ``run.json`` and used by :func:`replay`.
+
+Mobile manipulators
+    A scenario with an ``[arm]`` (:mod:`nonholo.manipulator.scenario`) is sampled the same
+    way: payload mass and inertia (``payload.mass``), link parameters (``arm.masses[i]``,
+    ``arm.inertias[i]``, ``arm.com[i]``, ``arm.lengths[i]``), wheel friction
+    (``platform.friction``, ``platform.coulomb``) and joint friction
+    (``arm.joint_friction[i]``, ``arm.joint_coulomb[i]``), any number the file holds. Samples
+    whose robots differ in such values run as one batch, a
+    :class:`~nonholo.manipulator.batch.ManipulatorBatch`, compiled or numpy.
+    ``controller`` (``--controller``, or ``[montecarlo] controller``) then names a law of
+    :data:`nonholo.manipulator.robust.ROBUST_LAWS`, built from the file's ``[robust]`` table
+    (:func:`nonholo.manipulator.robust_study.build_laws`) with the file's nominal model: every
+    sample runs under that one law, which knows none of the sample's draws. A sample's
+    metrics are :func:`manipulator_metrics`; ``tolerance``, ``settle_by`` and
+    ``diverge_above`` apply to the end-effector error.
 
 Files in the run directory
     ``run.json`` (scenario hash, n, seed, controller, settings; written first, atomically),
@@ -81,6 +97,7 @@ __all__ = [
     "Sample",
     "build_samples",
     "load_plan",
+    "manipulator_metrics",
     "plan_from_text",
     "read_samples",
     "replay",
@@ -96,18 +113,33 @@ log = logging.getLogger(__name__)
 
 #: Metrics drawn as histograms and box plots (those a run has).
 MAIN_METRICS = (
+    "ee_rms_error",
+    "ee_rms_error_2nd_half",
+    "ee_final_error",
+    "ee_max_error",
     "rms_position_error",
     "max_position_error",
     "final_position_error",
     "late_position_error",
     "settling_time",
     "peak_torque",
+    "peak_wheel_torque",
+    "peak_joint_torque",
 )
 #: Units of the metrics, for axis labels.
-UNITS = {"settling_time": "s", "peak_torque": "N m", "rms_torque": "N m"}
+UNITS = {
+    "settling_time": "s",
+    "peak_torque": "N m",
+    "rms_torque": "N m",
+    "peak_wheel_torque": "N m",
+    "peak_joint_torque": "N m",
+}
+#: Tables of a mobile manipulator's Monte Carlo file that describe the run's law, not the
+#: scenario: ``[robust]`` (the whole-body laws' gains and declared bounds).
+MANIPULATOR_RUN_TABLES = ("robust",)
 PERCENTILES = (5, 25, 50, 75, 95)
 STATUSES = ("ok", "not_settled", "diverged", "failed")
-_MC_KEYS = ("tolerance", "settle_by", "diverge_above", "block", "worst")
+_MC_KEYS = ("tolerance", "settle_by", "diverge_above", "block", "worst", "controller")
 
 
 class MonteCarloError(ValueError):
@@ -208,6 +240,47 @@ def _with_controller(sc: Scenario, name: str) -> Scenario:
     return run if isinstance(plant, Platform) else dataclasses.replace(run, V0=None)
 
 
+def _file_controller(raw: dict[str, Any], source: str) -> str | None:
+    """``[montecarlo] controller``: the file's default for ``--controller`` (None: none)."""
+    table = raw.get("montecarlo", {})
+    value = table.get("controller") if isinstance(table, dict) else None
+    if value is not None and not isinstance(value, str):
+        raise ScenarioError(f"{source}: [montecarlo] controller = {show(value)}: must be a name")
+    return value
+
+
+def _with_law(sc: Scenario, raw: dict[str, Any], source: str, name: str) -> Scenario:
+    """The manipulator scenario ``sc`` under the whole-body law ``name`` of the ``[robust]`` table.
+
+    The law holds the controller's model of ``sc`` (the file's nominal values: a payload with
+    ``known = false`` left out) and steers the platform with the file's velocity-gain law;
+    every sample then runs under this same law, so whatever a sample draws for the plant is
+    unknown to it.
+
+    Raises
+    ------
+    MonteCarloError
+        For a name that is not a law of :data:`nonholo.manipulator.robust.ROBUST_LAWS`, or a
+        ``[controller]`` without the velocity-gain law.
+    """
+    from nonholo.manipulator.robust import ROBUST_LAWS
+    from nonholo.manipulator.robust_study import build_laws
+
+    if name not in ROBUST_LAWS:
+        raise MonteCarloError(
+            f"--controller {show(name)}: not a whole-body law of a manipulator scenario "
+            f"(known: {', '.join(ROBUST_LAWS)})"
+        )
+    kinematic = getattr(sc.controller, "kinematic", None)
+    if kinematic is None:
+        raise MonteCarloError(
+            f"--controller {name}: {source}: [controller] type must be 'decentralized' (its "
+            "velocity-gain law steers the platform)"
+        )
+    law = build_laws(source, sc.controller.model, kinematic, raw.get("robust", {}))[name]
+    return dataclasses.replace(sc, controller=law)
+
+
 def plan_from_text(
     text: bytes,
     source: str,
@@ -255,15 +328,28 @@ def plan_from_text(
             f"{source}: [uncertainty] table is required for a Monte Carlo run "
             "(see docs/montecarlo.md)"
         )
-    nominal = parse_scenario({k: v for k, v in raw.items() if k not in RUN_TABLES}, source)
+    arm = "arm" in raw  # a mobile manipulator: its [robust] table describes the laws
+    skip = RUN_TABLES + (MANIPULATOR_RUN_TABLES if arm else ())
+    nominal = parse_scenario({k: v for k, v in raw.items() if k not in skip}, source)
     if np.ndim(nominal.q0) != 1:
         raise ScenarioError(
             f"{source}: [initial] q holds a list of poses: a Monte Carlo sample is one robot "
             "(give one pose and spread it with [uncertainty] 'initial.q[i]' entries)"
         )
     uncertain = parse_uncertainty(raw["uncertainty"], raw, source)
+    if arm:
+        bad = [u.path for u in uncertain if u.steps[0] in MANIPULATOR_RUN_TABLES]
+        if bad:
+            raise ScenarioError(
+                f"{source}: [uncertainty] {show(bad[0])}: [robust] declares the law's bounds "
+                "and gains; only the plant's values can be uncertain"
+            )
     settings = _settings(raw, nominal, source, block)
-    if controller is not None:
+    if controller is None:
+        controller = _file_controller(raw, source)
+    if controller is not None and arm:
+        nominal = _with_law(nominal, raw, source, controller)
+    elif controller is not None:
         from nonholo.compare import CONTROLLERS
 
         if controller not in CONTROLLERS:
@@ -320,9 +406,14 @@ def build_samples(plan: MonteCarloPlan, indices: Iterable[int]) -> list[Sample]:
         seq = sample_sequence(plan.seed, k)
         raw, values = sample_raw(plan.raw, plan.uncertain, seq)
         drawn = ", ".join(f"{p} = {show(v)}" for p, v in values.items())
+        arm = "arm" in raw
+        if arm:
+            raw = {k: v for k, v in raw.items() if k not in MANIPULATOR_RUN_TABLES}
         try:
             sc = parse_scenario(raw, plan.source)
-            if plan.controller is not None:
+            if plan.controller is not None and arm:  # the plan's law, of the nominal model
+                sc = dataclasses.replace(sc, controller=plan.nominal.controller)
+            elif plan.controller is not None:
                 sc = _with_controller(sc, plan.controller)
         except ScenarioError as exc:
             # an unbounded normal is the usual culprit; a bounded draw needs a narrower range
@@ -434,7 +525,7 @@ def _stack_scenarios(scenarios: list[Scenario]) -> tuple[Scenario | None, str | 
     if any(np.ndim(s.q0) != 1 for s in scenarios):
         return None, "initial.q (already a batch)"
     try:
-        plant = _stack([s.plant for s in scenarios], "", "plant")
+        plant = _stack_plants([s.plant for s in scenarios])
         controller = _stack([s.controller for s in scenarios], "", "controller")
         reference = _stack([s.reference for s in scenarios], "", "reference")
         if any(s.sim.keys() != first.sim.keys() for s in scenarios[1:]):
@@ -458,16 +549,90 @@ def _stack_scenarios(scenarios: list[Scenario]) -> tuple[Scenario | None, str | 
         return None, str(exc)
     q0 = np.array([s.q0 for s in scenarios], dtype=float)
     V0 = None if first.V0 is None else np.array([s.V0 for s in scenarios], dtype=float)
+    if not isinstance(first, Scenario):  # a manipulator scenario: its own type
+        return dataclasses.replace(
+            first, plant=plant, controller=controller, reference=reference, q0=q0, V0=V0,
+            sim=sim, raw={},
+        ), None  # fmt: skip
     stacked = Scenario(plant, controller, reference, q0, V0, sim, first.source, {})  # type: ignore[arg-type]
     return stacked, None
 
 
+def _stack_plants(plants: list[Any]) -> Any:
+    """The plants as one: field by field, or mobile manipulators as a ManipulatorBatch."""
+    from nonholo.manipulator.model import MobileManipulator
+
+    first = plants[0]
+    if not isinstance(first, MobileManipulator) or all(_same(first, p) for p in plants[1:]):
+        return _stack(plants, "", "plant")
+    from nonholo.manipulator.batch import ManipulatorBatch
+
+    try:
+        return ManipulatorBatch(plants)
+    except ValueError as exc:
+        raise _NotStackable(f"plant: {exc}") from None
+
+
 # ---------------------------------------------------------------------- running tasks
+def _robot(res: Any, i: int) -> Any:
+    """Robot ``i`` of a batched manipulator result, as its run alone would hold it."""
+    plant = res.plant.robots[i] if hasattr(res.plant, "robots") else res.plant
+    return dataclasses.replace(
+        res, q_full=res.q_full[i], nu=res.nu[i], V_c=res.V_c[i], tau=res.tau[i], z=res.z[i],
+        plant=plant,
+    )  # fmt: skip
+
+
+def manipulator_metrics(res: Any, settle_by: float) -> dict[str, float]:
+    r"""A mobile manipulator sample's metrics, from one robot's result.
+
+    ``ee_rms_error``, ``ee_rms_error_2nd_half`` (over :math:`t \ge (t_0 + t_f)/2`),
+    ``ee_final_error``, ``ee_max_error`` (m) of the end-effector error
+    :math:`|p_d - p_E|`; ``late_ee_error``, its largest value from ``settle_by`` on;
+    ``peak_wheel_torque``, ``peak_joint_torque`` (N m, commanded) and
+    ``rms_position_error`` (m, the platform's distance to its reference cart; NaN without
+    one), as :func:`nonholo.manipulator.robust_study.metrics` defines them.
+    """
+    t, err, tau = res.t, res.ee_error, res.tau
+    half = 0.5 * (t[0] + t[-1])
+    e = res.e
+    pos = np.hypot(e[:, 0], e[:, 1]) if e is not None else np.full(t.shape, np.nan)
+    late = err[t >= settle_by - 1e-9 * float(res.info["dt"])]
+    return {
+        "ee_rms_error": float(np.sqrt(np.mean(err**2))),
+        "ee_rms_error_2nd_half": float(np.sqrt(np.mean(err[t >= half] ** 2))),
+        "ee_final_error": float(err[-1]),
+        "ee_max_error": float(np.max(err)),
+        "late_ee_error": float(np.max(late)),
+        "peak_wheel_torque": float(np.max(np.abs(tau[:, :2]))),
+        "peak_joint_torque": float(np.max(np.abs(tau[:, 2:]))),
+        "rms_position_error": float(np.sqrt(np.mean(pos**2))),
+    }
+
+
+def _manipulator_record(
+    res: Any, i: int | None, settings: MonteCarloSettings
+) -> tuple[str, dict[str, Any]]:
+    """Status and metrics of robot ``i`` of a manipulator run: the failure bounds apply to
+    the end-effector error (the task), not to the platform's."""
+    metrics = manipulator_metrics(res if i is None else _robot(res, i), settings.settle_by)
+    finite = [v for k, v in metrics.items() if k != "rms_position_error" or res.e is not None]
+    if any(math.isnan(v) for v in finite) or not metrics["ee_max_error"] <= settings.diverge_above:
+        status = "diverged"
+    elif metrics["late_ee_error"] > settings.tolerance:
+        status = "not_settled"
+    else:
+        status = "ok"
+    return status, metrics
+
+
 def _record(
     res: SimResult | None, i: int | None, settings: MonteCarloSettings
 ) -> tuple[str, dict[str, Any]]:
     """Status and metrics of robot ``i`` of ``res`` (``i = None``: a single run)."""
     assert res is not None
+    if hasattr(res, "ee_error"):
+        return _manipulator_record(res, i, settings)
     metrics = {k: (v if i is None else v[i]) for k, v in res.metrics.items()}
     e = res.e if i is None else res.e[i]
     pos = np.hypot(e[:, 0], e[:, 1])
@@ -1094,6 +1259,7 @@ def summarize(
             for i in top
         ]
     failures = counts["diverged"] + counts["not_settled"] + counts["failed"]
+    error = "end-effector error" if "arm" in plan.raw else "position error"
     return {
         "scenario": plan.source,
         "n": n,
@@ -1102,8 +1268,8 @@ def summarize(
         "counts": counts,
         "failure_rate": failures / n if n else math.nan,
         "failure_definition": (
-            f"diverged: the simulation became non-finite or the position error exceeded "
-            f"{s.diverge_above:g} m; not settled: the position error exceeded {s.tolerance:g} m "
+            f"diverged: the simulation became non-finite or the {error} exceeded "
+            f"{s.diverge_above:g} m; not settled: the {error} exceeded {s.tolerance:g} m "
             f"at some output time t >= {s.settle_by:g} s; failed: the sample could not be run"
         ),
         "percentiles": {m: _percentiles(v) for m, v in table.items() if v.size},

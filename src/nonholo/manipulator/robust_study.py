@@ -51,7 +51,7 @@ from nonholo.manipulator.nonideal import DisturbedManipulator
 from nonholo.models.actuator import Actuator
 from nonholo.models.disturbance import TorqueDisturbance
 
-__all__ = ["is_study", "load", "main", "metrics", "run", "select", "write"]
+__all__ = ["build_laws", "is_study", "load", "main", "metrics", "run", "select", "write"]
 
 COLUMNS = (
     "controller",
@@ -283,25 +283,48 @@ def load(path: str | Path) -> Study:
         num("uncertainty", unc, "disturbance", None, nn),
         num("uncertainty", unc, "disturbance_frequency", 1.0),
     )
-    g = {
-        k: num("robust", rob, k, d)
-        for k, d in (
-            ("relative", 0.3),
-            ("payload_mass", 0.0),
-            ("friction", 0.0),
-            ("coulomb", 0.0),
-            ("disturbance_bound", 0.0),
-            ("lam", 5.0),
-            ("kv", 10.0),
-            ("kappa", 0.05),
-            ("eta", 1.0),
-            ("epsilon", 0.3),
-            ("adaptation_gain", 1.0),
-            ("learning_rate", 50.0),
-            ("n_centres", 64.0),
-            ("width", 1.5),
+    laws = build_laws(source, model, kinematic, rob)
+    return Study(sc, plant, laws, source, {"uncertainty": unc, "robust": rob})
+
+
+def build_laws(
+    source: str, model: MobileManipulator, kinematic: Any, rob: dict[str, Any]
+) -> dict[str, Any]:
+    """The whole-body laws of :data:`~nonholo.manipulator.robust.ROBUST_LAWS` by name.
+
+    Each holds ``model`` (what the controller believes) and steers the platform with the
+    velocity-gain law ``kinematic``; ``rob`` is the ``[robust]`` table (module docstring).
+
+    Raises
+    ------
+    ScenarioError
+        Naming the file, the ``[robust]`` key and the rule.
+    """
+    defaults = (
+        ("relative", 0.3),
+        ("payload_mass", 0.0),
+        ("friction", 0.0),
+        ("coulomb", 0.0),
+        ("disturbance_bound", 0.0),
+        ("lam", 5.0),
+        ("kv", 10.0),
+        ("kappa", 0.05),
+        ("eta", 1.0),
+        ("epsilon", 0.3),
+        ("adaptation_gain", 1.0),
+        ("learning_rate", 50.0),
+        ("n_centres", 64.0),
+        ("width", 1.5),
+    )
+    if not isinstance(rob, dict):
+        raise ScenarioError(f"{source}: [robust] must be a table, not {type(rob).__name__}")
+    extra = sorted(set(rob) - {k for k, _ in defaults})
+    if extra:
+        raise ScenarioError(
+            f"{source}: [robust] {extra[0]}: unknown key (known: "
+            f"{', '.join(sorted(k for k, _ in defaults))})"
         )
-    }
+    g = {k: _numbers(source, "robust", rob, k, d, None) for k, d in defaults}
     delta = R.declared_parameter_bound(
         model, g["relative"], g["payload_mass"], 0.0, g["friction"], g["coulomb"]
     )
@@ -327,7 +350,7 @@ def load(path: str | Path) -> Study:
         }
     except ValueError as exc:
         raise ScenarioError(f"{source}: [robust] {exc}") from None
-    return Study(sc, plant, laws, source, {"uncertainty": unc, "robust": rob})
+    return laws
 
 
 def run(study: Study, progress: Any = None, jobs: int = 1) -> dict[str, Any]:
