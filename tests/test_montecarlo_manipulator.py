@@ -23,15 +23,8 @@ from nonholo.montecarlo import (
 )
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "mm_robust_mc.toml"
-METRICS = (
-    "ee_rms_error",
-    "ee_rms_error_2nd_half",
-    "ee_final_error",
-    "ee_max_error",
-    "peak_wheel_torque",
-    "peak_joint_torque",
-    "rms_position_error",
-)
+#: The robust study's columns but its chattering measure: a sample's metrics.
+METRICS = tuple(c for c in robust_study.COLUMNS[1:] if c != "torque_variation")
 
 
 def _text(t_final: float = 0.03, **replace: str) -> bytes:

@@ -144,7 +144,8 @@ class MobileManipulator:
         if self.platform.params.batch_size is not None:
             raise ValueError(
                 "platform.params: per-robot parameter arrays are not supported under an arm; "
-                "give scalar parameters (the batch runs over initial states)"
+                "give scalar parameters, and for robots that differ a "
+                "nonholo.manipulator.batch.ManipulatorBatch of one MobileManipulator each"
             )
         if not isinstance(self.arm, Arm):
             raise ValueError(f"arm = {show(self.arm)}: must be a PlanarArm or a SpatialArm")
