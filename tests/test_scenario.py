@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +31,10 @@ def test_shipped_scenarios_load(path: Path) -> None:
 
     if robust_study.is_study(path):  # a manipulator scenario plus [uncertainty] and [robust]
         sc = robust_study.load(path).scenario
+    elif "arm" in (raw := tomllib.loads(path.read_text())) and "montecarlo" in raw:
+        from nonholo.montecarlo import load_plan  # a manipulator Monte Carlo plan
+
+        sc = load_plan(path, n=1, seed=0).nominal
     else:
         sc = load_scenario(path)
     assert isinstance(sc.plant, nh.Platform | nh.KinematicPlatform | nh.MobileManipulator)

@@ -100,12 +100,16 @@ def _numbers(
 
 
 def is_study(path: str | Path) -> bool:
-    """Whether the TOML file at ``path`` is a study of this module: an ``[arm]`` and a ``[robust]``."""
+    """Whether the TOML file at ``path`` is a study of this module: an ``[arm]`` and a ``[robust]``.
+
+    A file with a ``[montecarlo]`` table is a Monte Carlo plan (:mod:`nonholo.montecarlo`),
+    whose ``[uncertainty]`` is the Monte Carlo one, not a study.
+    """
     try:
         data = tomllib.loads(Path(path).read_text())
     except (OSError, tomllib.TOMLDecodeError):
         return False
-    return "arm" in data and "robust" in data
+    return "arm" in data and "robust" in data and "montecarlo" not in data
 
 
 def select(study: Study, names: Sequence[str]) -> Study:
