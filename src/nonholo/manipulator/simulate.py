@@ -24,6 +24,7 @@ from nonholo.exceptions import SimulationError
 from nonholo.kernels.builder import NotCompilable
 from nonholo.manipulator.loop import ManipulatorLoop
 from nonholo.manipulator.references import WholeBodyReference
+from nonholo.results import SimResult
 from nonholo.simulate import _half_step_times, _rk4, check_timing, raise_first_nonfinite
 
 __all__ = ["simulate_manipulator"]
@@ -108,7 +109,8 @@ def simulate_manipulator(
 
     Returns
     -------
-    ManipulatorResult
+    SimResult
+        With the arm's fields (:attr:`~nonholo.SimResult.has_arm`).
 
     Raises
     ------
@@ -117,8 +119,6 @@ def simulate_manipulator(
     SimulationError
         If a state or torque becomes non-finite (naming time, robot and quantity).
     """
-    from nonholo.manipulator.results import ManipulatorResult
-
     del rtol, atol
     if not isinstance(controller, TorqueController):
         raise ValueError(
@@ -230,6 +230,6 @@ def simulate_manipulator(
     }
     if why and kernel == "numpy":
         info["kernel_reason"] = why
-    return ManipulatorResult.from_arrays(
+    return SimResult.from_arrays(
         t_out, X, U, plant=plant, controller=controller, reference=reference, info=info
     )

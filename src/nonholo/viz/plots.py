@@ -29,11 +29,13 @@ __all__ = [
 ]
 
 
-def _robots(res: SimResult, arr: np.ndarray, max_robots: int) -> list[np.ndarray]:
+def each_robot(res: SimResult, arr: np.ndarray, max_robots: int) -> list[np.ndarray]:
+    """The robots' (T, ...) rows of ``arr`` to draw: the first ``max_robots`` of a batch."""
     return list(arr[:max_robots]) if res.batched else [arr]
 
 
-def _lw(res: SimResult) -> float:
+def line_width(res: SimResult) -> float:
+    """Line width of a robot's curve: thinner for a batch."""
     return 0.6 if res.batched else 1.4
 
 
@@ -56,12 +58,12 @@ def plot_path(res: SimResult, max_robots: int = 50) -> Figure:
         ax.plot(
             q_r[:, 0], q_r[:, 1], "--", color=COLORS["reference"], label="reference $q_r$", zorder=3
         )  # drawn over the robot's path so it stays visible once tracked
-        for i, q in enumerate(_robots(res, res.q, max_robots)):
+        for i, q in enumerate(each_robot(res, res.q, max_robots)):
             ax.plot(
                 q[:, 0],
                 q[:, 1],
                 color=COLORS["robot"],
-                lw=_lw(res),
+                lw=line_width(res),
                 label="robot $q$" if i == 0 else None,
             )
             L = 0.04 * max(np.ptp(q_r[:, 0]), np.ptp(q_r[:, 1]), 1e-3)
@@ -95,9 +97,9 @@ def plot_errors(res: SimResult, max_robots: int = 50) -> Figure:
         fig, axes = new_figure(6.0, 5.0, nrows=3, sharex=True)
         labels = ("$e_1$ (m)", "$e_2$ (m)", "$e_3$ (rad)")
         for j, ax in enumerate(axes):
-            for e in _robots(res, res.e, max_robots):
+            for e in each_robot(res, res.e, max_robots):
                 y = np.unwrap(e[:, j]) if j == 2 else e[:, j]  # no jumps of 2 pi at +-pi
-                ax.plot(res.t, y, color=COLORS[f"e{j + 1}"], lw=_lw(res))
+                ax.plot(res.t, y, color=COLORS[f"e{j + 1}"], lw=line_width(res))
             ax.set_ylabel(labels[j])
         axes[0].set_title("Tracking error (axle midpoints, Eq. (12))")
         axes[-1].set_xlabel("t (s)")
@@ -110,12 +112,12 @@ def plot_velocity(res: SimResult, max_robots: int = 50) -> Figure:
         fig, axes = new_figure(6.0, 4.5, nrows=2, sharex=True)
         for j, (ax, name, unit) in enumerate(zip(axes, ("v", "w"), ("m/s", "rad/s"), strict=True)):
             ax.plot(res.t, res.V_r[:, j], "--", color=COLORS["reference"], label=f"${name}_r$")
-            for i, V in enumerate(_robots(res, res.V, max_robots)):
+            for i, V in enumerate(each_robot(res, res.V, max_robots)):
                 ax.plot(
                     res.t,
                     V[:, j],
                     color=COLORS[name],
-                    lw=_lw(res),
+                    lw=line_width(res),
                     label=f"${name}$" if i == 0 else None,
                 )
             ax.set_ylabel(f"${name}$ ({unit})")
@@ -141,10 +143,10 @@ def plot_torques(res: SimResult, max_robots: int = 50) -> Figure | None:
         fig, axes = new_figure(6.0, 4.5, nrows=2)
         late = res.t >= res.t[0] + 0.1 * (res.t[-1] - res.t[0])
         for ax, sel in zip(axes, (slice(None), late), strict=True):
-            commanded = _robots(res, res.tau, max_robots) if limited else []
+            commanded = each_robot(res, res.tau, max_robots) if limited else []
             for i, (tau, style, tag) in enumerate(
                 [(a, "--", "commanded ") for a in commanded]
-                + [(a, "-", "") for a in _robots(res, motor, max_robots)]
+                + [(a, "-", "") for a in each_robot(res, motor, max_robots)]
             ):
                 first = i == 0 or (limited and i == len(commanded))
                 for col, (key, side) in enumerate((("tau1", "right"), ("tau2", "left"))):
@@ -153,7 +155,7 @@ def plot_torques(res: SimResult, max_robots: int = 50) -> Figure | None:
                         tau[sel, col],
                         color=COLORS[key],
                         ls=style,
-                        lw=_lw(res) * (0.6 if style == "--" else 1.0),
+                        lw=line_width(res) * (0.6 if style == "--" else 1.0),
                         alpha=0.6 if style == "--" else 1.0,
                         label=rf"{tag}$\tau_{col + 1}$ ({side})" if first else None,
                     )
@@ -170,10 +172,12 @@ def plot_lyapunov(res: SimResult, max_robots: int = 50) -> Figure:
     with mpl.rc_context(RC):
         fig, axes = new_figure(6.0, 4.5, nrows=2, sharex=True)
         for H, Hd in zip(
-            _robots(res, res.H, max_robots), _robots(res, res.H_dot, max_robots), strict=True
+            each_robot(res, res.H, max_robots), each_robot(res, res.H_dot, max_robots), strict=True
         ):
-            axes[0].semilogy(res.t, np.maximum(H, 1e-300), color=COLORS["robot"], lw=_lw(res))
-            axes[1].plot(res.t, Hd, color=COLORS["robot"], lw=_lw(res))
+            axes[0].semilogy(
+                res.t, np.maximum(H, 1e-300), color=COLORS["robot"], lw=line_width(res)
+            )
+            axes[1].plot(res.t, Hd, color=COLORS["robot"], lw=line_width(res))
         axes[0].set_ylabel("$H$")
         axes[0].set_title("Lyapunov function $H$ of the law (Eq. (15) for the velocity-gain law)")
         axes[1].axhline(0.0, color="0.5", lw=0.8)
@@ -183,7 +187,16 @@ def plot_lyapunov(res: SimResult, max_robots: int = 50) -> Figure:
 
 
 def plot_result(res: SimResult, max_robots: int = 50) -> dict[str, Figure]:
-    """Every plot of a run, by file stem (``path``, ``errors``, ``velocity``, ``torques``, ``lyapunov``)."""
+    """Every plot of a run, by file stem (``path``, ``errors``, ``velocity``, ``torques``, ``lyapunov``).
+
+    A mobile manipulator's run gets the arm's plots instead
+    (:func:`nonholo.viz.arm.plot_result`: ``ee_path``, ``ee_error``, ``joints``,
+    ``manipulability``, ``top_view``).
+    """
+    if res.has_arm:
+        from nonholo.viz import arm
+
+        return arm.plot_result(res, max_robots)
     figs = {
         "path": plot_path(res, max_robots),
         "errors": plot_errors(res, max_robots),
