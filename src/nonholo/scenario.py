@@ -64,6 +64,42 @@ Tables and keys (every key optional unless marked; defaults in brackets)::
                          delay [0.0] (s, a whole multiple of dt: controller output to plant;
                          with [sensor] or a delay the controller is sampled, method "rk4")
 
+A file with an ``[arm]`` table is a mobile manipulator (:class:`Scenario` with
+:attr:`~Scenario.has_arm`); its tables and keys::
+
+    [platform]        as for the platform (model must be "physical")
+    [arm]             type (required) "planar" | "spatial" | "dh";
+                        planar:  lengths (required), masses (required), com, inertias
+                        spatial: [[arm.joints]] tables (xyz, rpy, axis, mass, com, inertia),
+                                 tool [[0, 0, 0]]
+                        dh:      dh (required, rows [a, alpha, d, theta_offset]), masses,
+                                 coms, inertias (required)
+                      mount [[0, 0, 0]] ((x, y, yaw) or (x, y, z, roll, pitch, yaw)),
+                      joint_limits [none] ([[lower, upper], ...] rad), initial [zeros]
+                      (joint angles at t = 0), gravity [9.81], joint_friction [0] and
+                      joint_coulomb [0] (N m s/rad, N m; one or n values),
+                      joint_coulomb_width [0.1] (rad/s), joint_torque_limit [none] (N m)
+    [payload]         a load at the end effector: mass (required, kg), com [the tool point]
+                      (m, last link frame), inertia [[0, 0, 0]] (kg m^2), known [true]
+                      (false: the controller's model has no payload)
+    [end_effector]    type (required): "circle" | "line" | "figure_eight" | "waypoints"
+                        circle:       center [[0, 0, 0]], radius [0.2], period [4.0],
+                                      phase [0.0], drift [[0, 0, 0]]
+                        line:         start [[0, 0, 0]], velocity [[0.2, 0, 0]]
+                        figure_eight: center [[0, 0, 0]], amplitude [0.5], period [10.0]
+                        waypoints:    points (required), speed [0.5], start_time [0.0]
+    [reference]       the platform's reference cart (as for the platform; needed by
+                      type = "decentralized", refused otherwise)
+    [controller]      type ["whole_body"] | "decentralized"; kp [25], kd [10], posture
+                      [max. manipulability], k_posture [4], k_null [4], compensate [true],
+                      singularity_threshold [0.01], damping [0.05];
+                        whole_body:    weights [ones]
+                        decentralized: k1 [2], k2 [2], ky [1], k4 [10]
+    [initial]         q [[0, 0, 0]] (platform pose, or a list of them: a batch),
+                      V [[0, 0]] (platform v, w; the joints start at rest)
+    [simulation]      t_final [10.0], dt [0.002], method ["rk4"], control_period [none],
+                      output_every [1]
+
 Reference types and velocity laws come from the registries :data:`REFERENCES` and
 :data:`KINEMATIC_LAWS`, so a new one plugs in with its keys. ``torque = "none"`` runs the kinematic loop (``V = V_c`` on a
 :class:`~nonholo.models.KinematicPlatform`); then the torque laws' keys (``k4``),
@@ -97,6 +133,17 @@ from nonholo.controllers.samson import SamsonTimeVarying
 from nonholo.controllers.sliding_mode import SlidingMode
 from nonholo.controllers.velocity_gain import VelocityGain
 from nonholo.exceptions import ScenarioError
+from nonholo.manipulator.arm import Payload, PlanarArm, SpatialArm
+from nonholo.manipulator.controllers import DecentralizedTracking, WholeBodyIOL
+from nonholo.manipulator.model import MobileManipulator
+from nonholo.manipulator.nonideal import DisturbedManipulator
+from nonholo.manipulator.references import (
+    EECircle,
+    EEFigureEight,
+    EELine,
+    EEWaypoints,
+    WholeBodyReference,
+)
 from nonholo.models.actuator import Actuator
 from nonholo.models.disturbance import DisturbedPlatform, RandomDisturbance, TorqueDisturbance
 from nonholo.models.kinematic import KinematicPlatform
@@ -112,11 +159,13 @@ from nonholo.sensing import Sensor
 from nonholo.simulate import METHODS, check_delay, check_timing
 
 __all__ = [
+    "EE_REFERENCES",
     "KINEMATIC_LAWS",
     "REFERENCES",
     "Entry",
     "Key",
     "Scenario",
+    "TableReader",
     "load_scenario",
     "parse_scenario",
 ]
@@ -161,6 +210,52 @@ _RUN_TABLES = ("uncertainty", "montecarlo", "compare")
 _LOOP_KEYS = ("kinematic", "torque", "model")
 #: Velocity laws that regulate to a goal pose (and only those take a "pose" reference).
 POSTURE_LAWS = ("polar", "samson")
+
+# ---- the mobile manipulator's tables (a file with [arm])
+_ARM_TABLES = (
+    "platform",
+    "arm",
+    "end_effector",
+    "reference",
+    "controller",
+    "initial",
+    "simulation",
+    "payload",
+)
+_ARM_COMMON = (
+    "type",
+    "mount",
+    "joint_limits",
+    "initial",
+    "gravity",
+    *("joint_friction", "joint_coulomb", "joint_coulomb_width", "joint_torque_limit"),
+)
+_ARM_KEYS = {
+    "planar": ("lengths", "masses", "com", "inertias"),
+    "spatial": ("joints", "tool"),
+    "dh": ("dh", "masses", "coms", "inertias"),
+}
+_JOINT_KEYS = ("xyz", "rpy", "axis", "mass", "com", "inertia")
+#: ``[end_effector] type`` -> (class, its keys)
+EE_REFERENCES: dict[str, tuple[Any, tuple[str, ...]]] = {
+    "circle": (EECircle, ("center", "radius", "period", "phase", "drift")),
+    "line": (EELine, ("start", "velocity")),
+    "figure_eight": (EEFigureEight, ("center", "amplitude", "period")),
+    "waypoints": (EEWaypoints, ("points", "speed", "start_time")),
+}
+_ARM_LAW_COMMON = (
+    "type",
+    "kp",
+    "kd",
+    "posture",
+    "k_posture",
+    "k_null",
+    "compensate",
+    "singularity_threshold",
+    "damping",
+)
+_ARM_LAW_KEYS = {"whole_body": ("weights",), "decentralized": ("k1", "k2", "ky", "k4")}
+_ARM_SIM_KEYS = ("t_final", "dt", "method", "control_period", "output_every")
 
 #: Marks a key without a default: the file must give it.
 REQUIRED = object()
@@ -402,6 +497,11 @@ TORQUE_LAWS: dict[str, Entry] = {
 class Scenario:
     """A parsed scenario: everything :func:`nonholo.simulate` needs.
 
+    One type for every plant: a file with an ``[arm]`` table gives a mobile manipulator
+    (:attr:`has_arm`), whose ``reference`` is a
+    :class:`~nonholo.manipulator.references.WholeBodyReference` and whose ``q0`` and ``V0``
+    hold the joints after the platform's (3 + n and 2 + n numbers).
+
     Attributes
     ----------
     plant, controller, reference :
@@ -416,9 +516,9 @@ class Scenario:
         The TOML content as read.
     """
 
-    plant: Platform | KinematicPlatform
+    plant: Platform | KinematicPlatform | MobileManipulator
     controller: TorqueController | KinematicController
-    reference: Reference
+    reference: Reference | WholeBodyReference
     q0: tuple[float, ...] | tuple[tuple[float, ...], ...]
     V0: tuple[float, ...] | None
     sim: dict[str, Any]
@@ -426,6 +526,11 @@ class Scenario:
     raw: dict[str, Any] = field(default_factory=dict)
     #: ``[[obstacle]]`` tables as an (n, 3) array of (x, y, radius); n = 0 for none.
     obstacles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+    @property
+    def has_arm(self) -> bool:
+        """True for a mobile manipulator's scenario (a file with an ``[arm]`` table)."""
+        return isinstance(self.plant, MobileManipulator)
 
     def run(self, **overrides: Any) -> Any:
         """Simulate the scenario; keyword arguments override ``sim`` entries."""
@@ -438,8 +543,13 @@ class Scenario:
         return res
 
 
-class _Reader:
-    """Typed access to one table with messages that name the file, table and key."""
+class TableReader:
+    """Typed access to one table with messages that name the file, table and key.
+
+    Every scenario table is read through it (the platform's, the arm's, a study's
+    ``[uncertainty]`` and ``[robust]``): each failure is one :class:`ScenarioError` line naming
+    the file, the table, the key, the value and the rule.
+    """
 
     def __init__(self, source: str, table: str, data: Any, allowed: tuple[str, ...]) -> None:
         self.source, self.table = source, table
@@ -448,7 +558,9 @@ class _Reader:
         self.data = data
         unknown = [k for k in data if k not in allowed]
         if unknown:
-            self.fail(f"[{table}] unknown key {show(unknown[0])} (known keys: {', '.join(allowed)})")
+            self.fail(
+                f"[{table}] unknown key {show(unknown[0])} (known keys: {', '.join(allowed)})"
+            )
 
     def fail(self, message: str) -> None:
         raise ScenarioError(f"{self.source}: {message}")
@@ -521,12 +633,60 @@ class _Reader:
         v = self.data[key] if key in self.data else list(default)
         if isinstance(v, list) and v and all(isinstance(p, list) for p in v):
             return tuple(
-                _Reader(self.source, self.table, {f"{key}[{i}]": p}, (f"{key}[{i}]",)).vector(
+                TableReader(self.source, self.table, {f"{key}[{i}]": p}, (f"{key}[{i}]",)).vector(
                     f"{key}[{i}]", (), 3
                 )
                 for i, p in enumerate(v)
             )
         return self.vector(key, default, 3)
+
+    def numbers(self, key: str, default: Any = None) -> Any:
+        """A finite number, list of numbers, or (nested, up to 3 deep) list of them, as given.
+
+        Required when ``default`` is None.
+        """
+        if key not in self.data:
+            if default is None:
+                self.fail(f"[{self.table}] {key} is required")
+            return default
+        v = self.data[key]
+
+        def ok(x: Any, depth: int) -> bool:
+            if isinstance(x, list):
+                return depth < 3 and all(ok(y, depth + 1) for y in x)
+            return not isinstance(x, bool) and isinstance(x, int | float) and math.isfinite(x)
+
+        if not ok(v, 0):
+            self.fail(f"[{self.table}] {key} = {show(v)}: must be finite numbers")
+        return v
+
+    def nonnegative(self, key: str, default: Any, size: int | None = None) -> Any:
+        """One finite number >= 0 (``size`` None: a float), or ``size`` of them (an array).
+
+        ``default`` None: None when the key is absent.
+        """
+        value = self.data.get(key, default)
+        if value is None:
+            return None
+        try:
+            arr = np.array(value, dtype=float)
+        except (TypeError, ValueError):
+            self.fail(f"[{self.table}] {key} = {show(value)}: must be numbers")
+        if size is not None:
+            if arr.shape != (size,):
+                self.fail(f"[{self.table}] {key} = {show(value)}: must be {size} numbers")
+        elif arr.ndim:
+            self.fail(f"[{self.table}] {key} = {show(value)}: must be one number")
+        if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+            self.fail(f"[{self.table}] {key} = {show(value)}: must be finite and >= 0")
+        return arr if size is not None else float(arr)
+
+    def boolean(self, key: str, default: bool) -> bool:
+        """``true`` or ``false``."""
+        v = self.data.get(key, default)
+        if not isinstance(v, bool):
+            self.fail(f"[{self.table}] {key} = {show(v)}: must be true or false")
+        return v
 
     def points(self, key: str) -> list[tuple[float, float]]:
         if key not in self.data:
@@ -539,7 +699,9 @@ class _Reader:
             for p in v
         )
         if not ok:
-            self.fail(f"[{self.table}] {key} = {show(v)}: must be a list of [x, y] pairs of numbers")
+            self.fail(
+                f"[{self.table}] {key} = {show(v)}: must be a list of [x, y] pairs of numbers"
+            )
         return [(float(p[0]), float(p[1])) for p in v]
 
     def value(self, key: str, spec: Key) -> Any:
@@ -574,13 +736,17 @@ class _Reader:
         """Construct an object; its ValueError becomes a ScenarioError naming this table."""
         try:
             return factory(**kwargs)
-        except ValueError as exc:
+        except (ValueError, TypeError) as exc:  # TypeError: an arm's list of the wrong shape
             self.fail(f"[{self.table}] {exc}")
         except ImportError as exc:  # an optional extra the entry needs is not installed
             self.fail(f"[{self.table}] {exc}")
 
 
-def _platform_params(r: _Reader, base: PlatformParams | None) -> PlatformParams:
+#: The former name of :class:`TableReader` (read by modules not yet moved to the new name).
+_Reader = TableReader
+
+
+def _platform_params(r: TableReader, base: PlatformParams | None) -> PlatformParams:
     base = base or PlatformParams()
     values = {k: r.number(k, getattr(base, k)) for k in _PLATFORM_KEYS if k != "model"}
     return r.build(PlatformParams, **values)
@@ -594,18 +760,16 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
     ScenarioError
         One line naming ``source``, the table and key, and the rule.
     """
-    if "arm" in data:  # a mobile manipulator: its own tables and loop
-        from nonholo.manipulator.scenario import parse
-
-        return parse(data, source)  # type: ignore[return-value]
+    if "arm" in data:  # a mobile manipulator: its own tables
+        return _parse_manipulator(data, source)
     if "end_effector" in data:
         raise ScenarioError(f"{source}: [end_effector] needs an [arm] table (a mobile manipulator)")
-    top = _Reader(source, "top level", data, (*_TABLES, *_RUN_TABLES))
+    top = TableReader(source, "top level", data, (*_TABLES, *_RUN_TABLES))
     del top
     if "reference" not in data:
         raise ScenarioError(f"{source}: [reference] table is required (with a type key)")
 
-    pr = _Reader(source, "platform", data.get("platform", {}), _PLATFORM_KEYS)
+    pr = TableReader(source, "platform", data.get("platform", {}), _PLATFORM_KEYS)
     model = pr.string("model", "physical", MODELS)
     params = _platform_params(pr, None)
 
@@ -618,7 +782,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
             f"{source}: [reference] type = {show(kind)}: must be one of "
             f"{', '.join(map(repr, REFERENCES))}"
         )
-    rr = _Reader(source, "reference", rtab, ("type", *REFERENCES[kind].keys))
+    rr = TableReader(source, "reference", rtab, ("type", *REFERENCES[kind].keys))
     reference = rr.build_entry(REFERENCES[kind])
 
     ctab = data.get("controller", {})
@@ -654,7 +818,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
     all_torque_keys = tuple(
         dict.fromkeys(k for e in TORQUE_LAWS.values() for k in e.keys if k not in law_entry.keys)
     )
-    cr = _Reader(source, "controller", ctab, (*_LOOP_KEYS, *law_entry.keys, *all_torque_keys))
+    cr = TableReader(source, "controller", ctab, (*_LOOP_KEYS, *law_entry.keys, *all_torque_keys))
     for key in all_torque_keys:
         if cr.has(key) and key not in torque_keys:
             cr.fail(
@@ -664,11 +828,11 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
     obstacles = _obstacles(source, data.get("obstacle", []))
     law_extra: dict[str, Any] = {"reference": reference} if law_entry.needs_reference else {}
     if law_entry.needs_obstacles:
-        t_final = _Reader(source, "simulation", data.get("simulation", {}), _SIMULATION_KEYS)
+        t_final = TableReader(source, "simulation", data.get("simulation", {}), _SIMULATION_KEYS)
         law_extra |= {"obstacles": obstacles, "span": t_final.number("t_final", 20.0)}
     law = cr.build_entry(law_entry, **law_extra)
 
-    ir = _Reader(source, "initial", data.get("initial", {}), _INITIAL_KEYS)
+    ir = TableReader(source, "initial", data.get("initial", {}), _INITIAL_KEYS)
     q0 = ir.starts("q", (-1.0, -1.0, 0.0))
 
     plant: Platform | KinematicPlatform
@@ -698,7 +862,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
             )
             actuator = None
             if "actuator" in data:
-                ar = _Reader(source, "actuator", data["actuator"], _ACTUATOR_KEYS)
+                ar = TableReader(source, "actuator", data["actuator"], _ACTUATOR_KEYS)
                 limits = {k: ar.number(k) for k in _ACTUATOR_KEYS if ar.has(k)}
                 actuator = ar.build(Actuator, **limits)
             plant = pr.build(
@@ -710,7 +874,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
             )
         else:
             plant = pr.build(Platform, params=params, model=model)
-        mr = _Reader(
+        mr = TableReader(
             source, "controller.model", data.get("controller", {}).get("model", {}), _PLATFORM_KEYS
         )
         model_kind = mr.string("model", model, MODELS)
@@ -727,7 +891,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
         )
         V0 = ir.vector("V", (0.0, 0.0), 2)
 
-    sr = _Reader(source, "simulation", data.get("simulation", {}), _SIMULATION_KEYS)
+    sr = TableReader(source, "simulation", data.get("simulation", {}), _SIMULATION_KEYS)
     sim: dict[str, Any] = {
         "t_final": sr.number("t_final", 20.0),
         "dt": sr.number("dt", 1e-3),
@@ -750,7 +914,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
         except ValueError as exc:
             sr.fail(f"[simulation] {exc}")
     if "sensor" in data:
-        nr = _Reader(source, "sensor", data["sensor"], _SENSOR_KEYS)
+        nr = TableReader(source, "sensor", data["sensor"], _SENSOR_KEYS)
         if torque == "none" and nr.has("V_std"):
             nr.fail("[sensor] V_std applies only with a torque loop: with torque = 'none', V = V_c")
         sim["sensor"] = nr.build(
@@ -784,7 +948,7 @@ def _obstacles(source: str, tables: Any) -> np.ndarray:
         )
     rows = []
     for i, table in enumerate(tables):
-        r = _Reader(source, f"obstacle {i + 1}", table, ("center", "radius"))
+        r = TableReader(source, f"obstacle {i + 1}", table, ("center", "radius"))
         if not r.has("center"):
             r.fail(f"[obstacle {i + 1}] center is required ([x, y], m)")
         x, y = r.vector("center", (), 2)
@@ -798,7 +962,7 @@ def _obstacles(source: str, tables: Any) -> np.ndarray:
 def _disturbance(source: str, table: Any) -> TorqueDisturbance | RandomDisturbance:
     """The ``[disturbance]`` table: a deterministic or a seeded random torque disturbance."""
     known = ("kind", *dict.fromkeys(k for keys in _DISTURBANCE_KIND_KEYS.values() for k in keys))
-    dr = _Reader(source, "disturbance", table, known)
+    dr = TableReader(source, "disturbance", table, known)
     kind = dr.string("kind", "constant", tuple(_DISTURBANCE_KIND_KEYS))
     for key in dr.data:
         if key != "kind" and key not in _DISTURBANCE_KIND_KEYS[kind]:
@@ -819,6 +983,165 @@ def _disturbance(source: str, table: Any) -> TorqueDisturbance | RandomDisturban
         n_components=dr.integer("n_components", 16),
         seed=dr.seed("seed"),
     )
+
+
+def _arm(source: str, data: Any) -> tuple[Any, Any, Any, float, np.ndarray | None]:
+    tab = data if isinstance(data, dict) else {}
+    kind = tab.get("type")
+    if not isinstance(kind, str) or kind not in _ARM_KEYS:
+        raise ScenarioError(
+            f"{source}: [arm] type = {show(kind)}: must be one of {', '.join(map(repr, _ARM_KEYS))}"
+        )
+    r = TableReader(source, "arm", data, (*_ARM_COMMON, *_ARM_KEYS[kind]))
+    limits = r.numbers("joint_limits", default=False)
+    limits = None if limits is False else limits
+    if kind == "planar":
+        kwargs = {k: r.numbers(k) for k in ("lengths", "masses")}
+        kwargs.update({k: r.numbers(k) for k in ("com", "inertias") if r.data.get(k) is not None})
+        arm = r.build(PlanarArm, **kwargs, joint_limits=limits)
+    elif kind == "spatial":
+        joints = r.data.get("joints")
+        if not isinstance(joints, list) or not joints:
+            r.fail("[arm] joints is required: one [[arm.joints]] table a joint")
+        built = []
+        for i, j in enumerate(joints):
+            jt = TableReader(source, f"arm.joints[{i}]", j, _JOINT_KEYS)
+            built.append({k: jt.numbers(k) for k in _JOINT_KEYS if k in jt.data})
+        tool = r.numbers("tool", default=[0.0, 0.0, 0.0])
+        arm = r.build(SpatialArm, joints=built, tool=tool, joint_limits=limits)
+    else:
+        kwargs = {k: r.numbers(k) for k in ("dh", "masses", "coms", "inertias")}
+        arm = r.build(SpatialArm.from_dh, **kwargs, joint_limits=limits)
+    mount = r.numbers("mount", default=[0.0, 0.0, 0.0])
+    gravity = r.numbers("gravity", default=9.81)
+    initial = r.numbers("initial", default=[0.0] * arm.n_joints)
+    init = np.array(initial, dtype=float)
+    if init.shape != (arm.n_joints,):
+        r.fail(f"[arm] initial = {show(initial)}: must be {arm.n_joints} joint angles (rad)")
+    return arm, mount, r, float(gravity), init
+
+
+def _parse_manipulator(data: dict[str, Any], source: str) -> Scenario:
+    """A mobile manipulator's :class:`Scenario` from parsed TOML content with an ``[arm]`` table.
+
+    Raises
+    ------
+    ScenarioError
+        One line naming ``source``, the table and key, and the rule.
+    """
+    TableReader(source, "top level", data, _ARM_TABLES)
+    pr = TableReader(source, "platform", data.get("platform", {}), _PLATFORM_KEYS)
+    model = pr.string("model", "physical", ("physical", "paper"))
+    params = _platform_params(pr, None)
+    platform = pr.build(Platform, params=params, model=model)
+    arm, mount, ar, gravity, joints0 = _arm(source, data.get("arm"))
+    terms = {k: ar.numbers(k) for k in ("joint_friction", "joint_coulomb", "joint_coulomb_width")
+             if k in ar.data}  # fmt: skip
+    payload, known = None, True
+    if "payload" in data:
+        yr = TableReader(source, "payload", data["payload"], ("mass", "com", "inertia", "known"))
+        kw = {k: yr.numbers(k) for k in ("mass", "com", "inertia") if k in yr.data}
+        if "mass" not in kw:
+            yr.fail("[payload] mass is required (kg)")
+        payload = yr.build(Payload, **kw)
+        known = yr.boolean("known", True)
+    common = {"platform": platform, "arm": arm, "mount": mount, "gravity": gravity, **terms}
+    if "joint_torque_limit" in ar.data:
+        plant = ar.build(
+            DisturbedManipulator, **common, payload=payload,
+            joint_torque_limit=ar.numbers("joint_torque_limit"),
+        )  # fmt: skip
+    else:
+        plant = ar.build(MobileManipulator, **common, payload=payload)
+    # the controller's model: the plant's description, without the payload it does not know
+    model = ar.build(MobileManipulator, **common, payload=payload if known else None)
+
+    if "end_effector" not in data:
+        raise ScenarioError(f"{source}: [end_effector] table is required (with a type key)")
+    etab = data["end_effector"]
+    kind = etab.get("type") if isinstance(etab, dict) else None
+    if not isinstance(kind, str) or kind not in EE_REFERENCES:
+        raise ScenarioError(
+            f"{source}: [end_effector] type = {show(kind)}: must be one of "
+            f"{', '.join(map(repr, EE_REFERENCES))}"
+        )
+    cls, keys = EE_REFERENCES[kind]
+    er = TableReader(source, "end_effector", etab, ("type", *keys))
+    ee_ref = er.build(cls, **{k: er.numbers(k) for k in keys if k in er.data})
+
+    ctab = data.get("controller", {})
+    law_kind = ctab.get("type", "whole_body") if isinstance(ctab, dict) else None
+    if not isinstance(law_kind, str) or law_kind not in _ARM_LAW_KEYS:
+        raise ScenarioError(
+            f"{source}: [controller] type = {show(law_kind)}: must be one of "
+            f"{', '.join(map(repr, _ARM_LAW_KEYS))}"
+        )
+    cr = TableReader(source, "controller", ctab, (*_ARM_LAW_COMMON, *_ARM_LAW_KEYS[law_kind]))
+    kwargs: dict[str, Any] = {
+        k: cr.numbers(k)
+        for k in ("kp", "kd", "posture", "k_posture", "k_null", "singularity_threshold", "damping")
+        if k in cr.data
+    }
+    kwargs["compensate"] = cr.boolean("compensate", True)
+
+    base_ref = None
+    if law_kind == "decentralized":
+        if "reference" not in data:
+            raise ScenarioError(
+                f"{source}: [controller] type = 'decentralized' needs a [reference] table "
+                "(the platform's reference cart)"
+            )
+        rtab = data["reference"]
+        rkind = rtab.get("type") if isinstance(rtab, dict) else None
+        if not isinstance(rkind, str) or rkind not in REFERENCES or rkind == "pose":
+            names = ", ".join(repr(k) for k in REFERENCES if k != "pose")
+            raise ScenarioError(
+                f"{source}: [reference] type = {show(rkind)}: must be one of {names}"
+            )
+        rr = TableReader(source, "reference", rtab, ("type", *REFERENCES[rkind].keys))
+        base_ref = rr.build_entry(REFERENCES[rkind])
+        law_keys = {k: float(cr.numbers(k)) for k in ("k1", "k2", "ky") if k in cr.data}
+        law = cr.build(VelocityGain, **law_keys)
+        if "k4" in cr.data:
+            kwargs["k4"] = cr.numbers("k4")
+        controller = cr.build(DecentralizedTracking, model=model, kinematic=law, **kwargs)
+    else:
+        if "reference" in data:
+            raise ScenarioError(
+                f"{source}: [reference] (a platform cart) applies only to [controller] type = "
+                "'decentralized'; the whole-body law moves the platform itself"
+            )
+        if "weights" in cr.data:
+            kwargs["weights"] = cr.numbers("weights")
+        controller = cr.build(WholeBodyIOL, model=model, **kwargs)
+    reference = WholeBodyReference(ee_ref, base_ref)
+
+    ir = TableReader(source, "initial", data.get("initial", {}), ("q", "V"))
+    poses = ir.starts("q", (0.0, 0.0, 0.0))
+    V = ir.vector("V", (0.0, 0.0), 2)
+    batch = isinstance(poses[0], tuple)
+    if batch:
+        q0: Any = tuple((*p, *joints0.tolist()) for p in poses)
+    else:
+        q0 = (*poses, *joints0.tolist())
+    V0 = (*V, *([0.0] * plant.n_joints))
+
+    sr = TableReader(source, "simulation", data.get("simulation", {}), _ARM_SIM_KEYS)
+    sim: dict[str, Any] = {
+        "t_final": sr.number("t_final", 10.0),
+        "dt": sr.number("dt", 2e-3),
+        "method": sr.string("method", "rk4", ("rk4",)),
+        "output_every": sr.integer("output_every", 1),
+    }
+    if sr.has("control_period"):
+        sim["control_period"] = sr.number("control_period")
+    if sim["output_every"] < 1:
+        sr.fail(f"[simulation] output_every = {show(sim['output_every'])}: must be >= 1")
+    try:
+        check_timing(reference, sim["t_final"], sim["dt"], sim.get("control_period"))
+    except ValueError as exc:
+        sr.fail(f"[simulation] {exc}")
+    return Scenario(plant, controller, reference, q0, V0, sim, source, data)
 
 
 def load_scenario(path: str | Path) -> Scenario:

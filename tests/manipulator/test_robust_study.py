@@ -42,7 +42,7 @@ def test_a_bad_table_exits_2_naming_the_key(tmp_path, capsys):
     path = tmp_path / "bad.toml"
     path.write_text(bad)
     assert S.main([str(path), "--out", str(tmp_path / "o")]) == 2
-    assert "[uncertainty] link_scales: unknown key" in capsys.readouterr().err
+    assert "[uncertainty] unknown key 'link_scales'" in capsys.readouterr().err
     neg = _short(tmp_path).read_text().replace("kappa = 0.05", "kappa = -0.05")
     path.write_text(neg)
     assert S.main([str(path), "--out", str(tmp_path / "o")]) == 2

@@ -77,28 +77,6 @@ class Study:
     raw: dict[str, Any] = field(default_factory=dict)
 
 
-def _numbers(
-    source: str, table: str, data: dict[str, Any], key: str, default: Any, size: int | None
-):
-    value = data.get(key, default)
-    if value is None:
-        return None
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ScenarioError(f"{source}: [{table}] {key} = {show(value)}: must be numbers") from None
-    if size is not None:
-        if arr.shape != (size,):
-            raise ScenarioError(
-                f"{source}: [{table}] {key} = {show(value)}: must be {size} numbers"
-            )
-    elif arr.ndim:
-        raise ScenarioError(f"{source}: [{table}] {key} = {show(value)}: must be one number")
-    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
-        raise ScenarioError(f"{source}: [{table}] {key} = {show(value)}: must be finite and >= 0")
-    return arr if size is not None else float(arr)
-
-
 def is_study(path: str | Path) -> bool:
     """Whether the TOML file at ``path`` is a study of this module: an ``[arm]`` and a ``[robust]``."""
     try:
@@ -205,7 +183,7 @@ def load(path: str | Path) -> Study:
     ScenarioError
         Naming the file, the table, the key and the rule.
     """
-    from nonholo.manipulator.scenario import parse
+    from nonholo.scenario import TableReader, parse_scenario
 
     source = str(path)
     try:
@@ -214,47 +192,42 @@ def load(path: str | Path) -> Study:
         raise ScenarioError(f"{source}: {exc}") from None
     unc = data.pop("uncertainty", {})
     rob = data.pop("robust", {})
-    for table, tab, keys in (
+    unc_r = TableReader(
+        source,
+        "uncertainty",
+        unc,
         (
-            "uncertainty",
-            unc,
-            {
-                "link_scale",
-                "payload_mass",
-                "friction",
-                "coulomb",
-                "disturbance",
-                "disturbance_frequency",
-                "torque_limits",
-            },
+            "link_scale",
+            "payload_mass",
+            "friction",
+            "coulomb",
+            "disturbance",
+            "disturbance_frequency",
+            "torque_limits",
         ),
+    )
+    rob_r = TableReader(
+        source,
+        "robust",
+        rob,
         (
-            "robust",
-            rob,
-            {
-                "relative",
-                "payload_mass",
-                "friction",
-                "coulomb",
-                "disturbance_bound",
-                "lam",
-                "kv",
-                "kappa",
-                "eta",
-                "epsilon",
-                "adaptation_gain",
-                "learning_rate",
-                "width",
-                "n_centres",
-            },
+            "relative",
+            "payload_mass",
+            "friction",
+            "coulomb",
+            "disturbance_bound",
+            "lam",
+            "kv",
+            "kappa",
+            "eta",
+            "epsilon",
+            "adaptation_gain",
+            "learning_rate",
+            "width",
+            "n_centres",
         ),
-    ):
-        extra = sorted(set(tab) - keys)
-        if extra:
-            raise ScenarioError(
-                f"{source}: [{table}] {extra[0]}: unknown key (known: {', '.join(sorted(keys))})"
-            )
-    sc = parse(data, source)
+    )
+    sc = parse_scenario(data, source)
     model = sc.plant
     kinematic = getattr(sc.controller, "kinematic", None)
     if kinematic is None:
@@ -263,28 +236,27 @@ def load(path: str | Path) -> Study:
             "law steers the platform)"
         )
     nn = model.n_nu
-    num = lambda t, d, k, default, size=None: _numbers(source, t, d, k, default, size)  # noqa: E731
     theta = R.parameters(model)
-    scale = num("uncertainty", unc, "link_scale", 1.0)
+    scale = unc_r.nonnegative("link_scale", 1.0)
     if scale <= 0:
         raise ScenarioError(f"{source}: [uncertainty] link_scale = {scale}: must be > 0")
     n = model.n_joints
     for i in range(n):  # mass, first moment and inertia about the joint all scale together
         theta[2 + 3 * i : 5 + 3 * i] *= scale
-    m_L, length = num("uncertainty", unc, "payload_mass", 0.0), float(model.arm.lengths[-1])
+    m_L, length = unc_r.nonnegative("payload_mass", 0.0), float(model.arm.lengths[-1])
     theta[-5:-2] += (m_L, m_L * length, m_L * length**2)
-    theta[-2] = num("uncertainty", unc, "friction", float(theta[-2]))
-    theta[-1] = num("uncertainty", unc, "coulomb", float(theta[-1]))
+    theta[-2] = unc_r.nonnegative("friction", float(theta[-2]))
+    theta[-1] = unc_r.nonnegative("coulomb", float(theta[-1]))
     true = R.with_parameters(model, theta)
     plant = _uncertain_plant(
         source,
         true,
-        num("uncertainty", unc, "torque_limits", None, nn),
-        num("uncertainty", unc, "disturbance", None, nn),
-        num("uncertainty", unc, "disturbance_frequency", 1.0),
+        unc_r.nonnegative("torque_limits", None, nn),
+        unc_r.nonnegative("disturbance", None, nn),
+        unc_r.nonnegative("disturbance_frequency", 1.0),
     )
     g = {
-        k: num("robust", rob, k, d)
+        k: rob_r.nonnegative(k, d)
         for k, d in (
             ("relative", 0.3),
             ("payload_mass", 0.0),
