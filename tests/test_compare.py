@@ -227,14 +227,3 @@ def test_bad_compare_tables_are_refused_before_running(
     sc = parse_scenario({**SCENARIO, "compare": table})
     with pytest.raises(ScenarioError, match=message):
         compare(sc, ["backstepping", "robust_damping"])
-
-
-def test_manipulator_scenarios_are_pointed_to_their_own_comparison(
-    capsys: pytest.CaptureFixture[str], tmp_path: Path
-) -> None:
-    scenario = Path(__file__).parents[1] / "scenarios" / "mm_circle.toml"
-    code = main(["compare", str(scenario), "--controllers", "lqr", "--out", str(tmp_path / "o")])
-    assert code == 2
-    err = capsys.readouterr().err
-    assert "python -m nonholo.manipulator.compare" in err and len(err.strip().splitlines()) == 1
-    assert not (tmp_path / "o").exists()

@@ -86,8 +86,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         from nonholo.viz.plots import figure_png, plot_result
 
         bar.step("plotting")
-        # a result with its own plots (the mobile manipulator's) draws them
-        plots = res.figures() if hasattr(res, "figures") else plot_result(res)
+        plots = plot_result(res)  # a mobile manipulator's run draws the arm's plots
         figures = {f"{k}.{args.format}": figure_png(fig, args.format) for k, fig in plots.items()}
     bar.step("writing files")
     with _staged(args, out, scenario.source) as tmp:
@@ -257,6 +256,11 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     for opt, val in (("--attraction", args.attraction), ("--converged", args.converged)):
         if val is not None and not (val > 0 and math.isfinite(val)):
             raise InputError(f"{opt} = {val!r}: must be finite and > 0")
+    if scenario.has_arm and args.attraction is not None:
+        raise InputError(
+            f"--attraction = {args.attraction!r}: {scenario.source} is a mobile manipulator; the "
+            "region of attraction is of a platform's tracking error (a platform scenario)"
+        )
     bar = Progress(len(names), "nonholo compare", unit="controllers")
     try:
         results = compare(scenario, names, progress=bar.step)

@@ -12,6 +12,11 @@ robust law compared against plain backstepping), the registry's defaults otherwi
 Metrics (per controller): RMS, max and final position error, RMS heading error, 2 % settling
 time (see :func:`nonholo.analysis.tracking_metrics`), peak and RMS wheel torque, and the
 actuator energy :math:`\\int \\sum_i |\\tau_i \\dot\\varphi_i|\\,dt` (J).
+
+A mobile manipulator's scenario (a file with ``[arm]``) compares its exact-model law with and
+without the arm-platform interaction compensated (:data:`ARM_CONTROLLERS`: ``compensated``,
+``uncompensated``) on the end effector's metrics (:data:`ARM_METRICS`). A robust study (an
+``[arm]`` and a ``[robust]`` table) is :mod:`nonholo.manipulator.robust_study`'s.
 """
 
 from __future__ import annotations
@@ -34,11 +39,13 @@ from nonholo.exceptions import ScenarioError
 from nonholo.models.kinematic import KinematicPlatform
 from nonholo.models.platform import Platform
 from nonholo.results import SimResult
-from nonholo.scenario import KINEMATIC_LAWS, TORQUE_LAWS, Entry, Scenario, _Reader
+from nonholo.scenario import KINEMATIC_LAWS, TORQUE_LAWS, Entry, Scenario, TableReader
 from nonholo.viz.plots import draw_obstacles
 from nonholo.viz.style import RC, new_figure
 
 __all__ = [
+    "ARM_CONTROLLERS",
+    "ARM_METRICS",
     "CONTROLLERS",
     "METRICS",
     "add_attraction",
@@ -91,7 +98,7 @@ def _compare_table(sc: Scenario, name: str) -> dict[str, Any]:
 
 def _build(sc: Scenario, name: str, entry: Entry, **extra: Any) -> Any:
     """Build registry ``entry`` from ``[compare.<name>]``'s keys (the registry's defaults else)."""
-    reader = _Reader(sc.source, f"compare.{name}", _compare_table(sc, name), tuple(entry.keys))
+    reader = TableReader(sc.source, f"compare.{name}", _compare_table(sc, name), tuple(entry.keys))
     keys = {k: spec for k, spec in entry.keys.items() if k not in extra or reader.has(k)}
     extra = {k: v for k, v in extra.items() if not reader.has(k)}
     return reader.build_entry(Entry(entry.factory, keys, entry.needs_reference), **extra)
@@ -135,7 +142,9 @@ def torque_law_builder(name: str) -> Builder:
     def build(sc: Scenario) -> tuple[Any, Any]:
         entry = TORQUE_LAWS[name]
         if not isinstance(sc.plant, Platform):
-            raise ValueError(f"{show(name)} is a torque controller: the scenario has torque = 'none'")
+            raise ValueError(
+                f"{show(name)} is a torque controller: the scenario has torque = 'none'"
+            )
         c = sc.controller
         if not _compare_table(sc, name) and _is_instance(c, entry.factory):
             return sc.plant, c
@@ -220,8 +229,44 @@ METRICS = {
 _OPTIONAL = ("min_clearance",)
 
 
+def _arm_law(compensate: bool) -> Builder:
+    def build(sc: Scenario) -> tuple[Any, TorqueController | KinematicController]:
+        return sc.plant, dataclasses.replace(sc.controller, compensate=compensate)
+
+    build.__doc__ = f"The scenario's manipulator law with compensate = {compensate}: " + (
+        "the interaction terms in its model." if compensate else "the arm and platform apart."
+    )
+    return build
+
+
+#: ``nonholo compare`` names for a mobile manipulator's scenario: its exact-model law
+#: (:class:`~nonholo.manipulator.WholeBodyIOL` or
+#: :class:`~nonholo.manipulator.DecentralizedTracking`) with the arm-platform interaction
+#: compensated (the scenario's model) and without it.
+ARM_CONTROLLERS: dict[str, Builder] = {
+    "compensated": _arm_law(True),
+    "uncompensated": _arm_law(False),
+}
+#: A mobile manipulator's comparison columns (:meth:`nonholo.SimResult.metrics` with an arm):
+#: name -> (label, unit).
+ARM_METRICS = {
+    "ee_rms_error": ("EE RMS error", "m"),
+    "ee_max_error": ("EE max error", "m"),
+    "ee_rms_error_second_half": ("EE RMS error, 2nd half", "m"),
+    "ee_final_error": ("EE final error", "m"),
+    "min_manipulability": ("min manipulability", "-"),
+    "peak_torque": ("peak torque", "N m"),
+    "rms_torque": ("RMS torque", "N m"),
+    "base_rms_position_error": ("platform RMS position error", "m"),
+}
+_LABELS = {**METRICS, **ARM_METRICS}
+
+
 def _columns(metrics: dict[str, dict[str, float]]) -> list[str]:
-    return [k for k in METRICS if k not in _OPTIONAL or any(k in row for row in metrics.values())]
+    rows = metrics.values()
+    if any("ee_rms_error" in row for row in rows):  # a mobile manipulator's runs
+        return [k for k in ARM_METRICS if any(k in row for row in rows)]
+    return [k for k in METRICS if k not in _OPTIONAL or any(k in row for row in rows)]
 
 
 def compare(
@@ -237,16 +282,16 @@ def compare(
     """
     if not names:
         raise ValueError("--controllers is empty: name at least one controller")
-    unknown = [n for n in names if n not in CONTROLLERS]
+    registry = ARM_CONTROLLERS if scenario.has_arm else CONTROLLERS
+    unknown = [n for n in names if n not in registry]
     if unknown:
+        what = " for a mobile manipulator" if scenario.has_arm else ""
         raise ValueError(
-            f"--controllers: unknown controller {show(unknown[0])} (known: {', '.join(CONTROLLERS)})"
+            f"--controllers: unknown controller {show(unknown[0])}{what} (known: "
+            f"{', '.join(registry)})"
         )
-    if not isinstance(scenario.plant, Platform | KinematicPlatform):
-        raise ValueError(
-            f"{scenario.source}: nonholo compare runs platform scenarios; for a mobile "
-            "manipulator compare its controllers with python -m nonholo.manipulator.compare"
-        )
+    if scenario.has_arm:
+        return _run_all(scenario, {n: ARM_CONTROLLERS[n](scenario) for n in names}, progress)
     tables = scenario.raw.get("compare", {})
     stray = [n for n in tables if n not in CONTROLLERS] if isinstance(tables, dict) else []
     if stray:
@@ -262,12 +307,21 @@ def compare(
             raise
         except (ValueError, ImportError) as exc:  # ImportError: an optional extra is missing
             raise ValueError(f"--controllers: {name}: {exc}") from None
+    return _run_all(scenario, built, progress)
+
+
+def _run_all(
+    scenario: Scenario,
+    built: dict[str, tuple[Any, Any]],
+    progress: Callable[[str], None] | None,
+) -> dict[str, SimResult]:
+    """Run ``scenario`` with each ``(plant, controller)`` of ``built``, by name."""
     results = {}
     for name, (plant, controller) in built.items():
         if progress is not None:
             progress(name)
         run = dataclasses.replace(scenario, plant=plant, controller=controller)
-        if not isinstance(plant, Platform):
+        if not isinstance(plant, Platform) and not scenario.has_arm:  # the kinematic loop
             run = dataclasses.replace(run, V0=None)
         results[name] = run.run()
     return results
@@ -332,6 +386,9 @@ def comparison_metrics(results: dict[str, SimResult]) -> dict[str, dict[str, flo
     out = {}
     for name, res in results.items():
         m = res.metrics
+        if res.has_arm:
+            out[name] = {k: float(np.mean(m[k])) for k in ARM_METRICS if k in m}
+            continue
         row = {k: float(np.mean(m[k])) for k in METRICS if k in m}
         row["actuator_energy"] = _energy(res)
         out[name] = row
@@ -358,7 +415,7 @@ def _fmt(x: float) -> str:
 def comparison_markdown(metrics: dict[str, dict[str, float]]) -> str:
     """The metrics as a Markdown table, one row per controller."""
     keys = _columns(metrics)
-    head = ["controller"] + [f"{METRICS[k][0]} ({METRICS[k][1]})" for k in keys]
+    head = ["controller"] + [f"{_LABELS[k][0]} ({_LABELS[k][1]})" for k in keys]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, row in metrics.items():
         cells = [_fmt(row.get(k, float("nan"))) for k in keys]
@@ -385,7 +442,15 @@ def _first(a: np.ndarray, res: SimResult) -> np.ndarray:
 
 
 def comparison_figures(results: dict[str, SimResult]) -> dict[str, Figure]:
-    """Overlay plots: paths, position and heading error, torques (first robot of a batch)."""
+    """Overlay plots: paths, position and heading error, torques (first robot of a batch).
+
+    A mobile manipulator's runs: :func:`nonholo.viz.arm.comparison_figures` (end-effector
+    paths, errors, wheel and joint torques).
+    """
+    if next(iter(results.values())).has_arm:
+        from nonholo.viz.arm import comparison_figures as arm_figures
+
+        return arm_figures(results)
     colors = mpl.rcParams["axes.prop_cycle"].by_key()["color"]
     figs: dict[str, Figure] = {}
     with mpl.rc_context(RC):
@@ -432,34 +497,45 @@ def comparison_figures(results: dict[str, SimResult]) -> dict[str, Figure]:
 def comparison_report(
     scenario: Scenario, metrics: dict[str, dict[str, float]], figures: list[str]
 ) -> str:
-    """REPORT.md of a comparison."""
-    lines = [
-        f"# Controller comparison: {scenario.source}",
-        "",
-        f"Plant: {type(scenario.plant).__name__}"
-        + (f" ({scenario.plant.model} model)" if isinstance(scenario.plant, Platform) else "")
-        + f"; reference: {type(scenario.reference).__name__}; horizon {scenario.sim['t_final']:g} s, "
-        f"dt = {scenario.sim['dt']:g} s, method {scenario.sim['method']}.",
-        "",
-        "Every controller runs the same plant, reference, start and solver. Position error is "
-        "|(e1, e2)| between the axle midpoints; the settling time is when |e| stays within 2 % of "
-        "its peak; actuator energy is the integral of sum |tau_i phi_dot_i|."
-        + (
+    """REPORT.md of a comparison (a platform's controllers, or a manipulator's law with and
+    without compensation)."""
+    timing = f"horizon {scenario.sim['t_final']:g} s, dt = {scenario.sim['dt']:g} s"
+    if scenario.has_arm:
+        setup = (
+            f"Plant: {type(scenario.plant).__name__} ({scenario.plant.n_joints}-joint arm); law "
+            f"{type(scenario.controller).__name__} with (compensated) and without "
+            f"(uncompensated) the arm-platform interaction terms; {timing}."
+        )
+        method = (
+            "Every run has the same plant, reference, start and step. The end-effector error is "
+            "|p_d - p_E| on the task coordinates; its RMS over the second half is after the "
+            "transient; the platform's error (with a reference cart) is |(e1, e2)| between the "
+            "axle midpoints."
+        )
+    else:
+        setup = (
+            f"Plant: {type(scenario.plant).__name__}"
+            + (f" ({scenario.plant.model} model)" if isinstance(scenario.plant, Platform) else "")
+            + f"; reference: {type(scenario.reference).__name__}; {timing}, method "
+            f"{scenario.sim['method']}."
+        )
+        method = (
+            "Every controller runs the same plant, reference, start and solver. Position error "
+            "is |(e1, e2)| between the axle midpoints; the settling time is when |e| stays "
+            "within 2 % of its peak; actuator energy is the integral of sum |tau_i phi_dot_i|."
+        )
+    if np.ndim(scenario.q0) == 2:
+        method += (
             f" The scenario runs a batch of {np.shape(scenario.q0)[0]} robots: each number is the "
             "mean over the robots (per-robot values are in each controller's metrics.json)."
-            if np.ndim(scenario.q0) == 2
-            else ""
         )
-        + (
+    if any("attraction_min" in row for row in metrics.values()):
+        method += (
             " Region of attraction: the largest initial position error (m) along 8 directions "
             "(e3 = 0) from which |e(t_final)| ends below the convergence bound, by bisection; a "
             "value equal to the search limit means at least that much (no boundary found)."
-            if any("attraction_min" in row for row in metrics.values())
-            else ""
-        ),
-        "",
-        comparison_markdown(metrics),
-        "",
-    ]
+        )
+    title = f"# Controller comparison: {scenario.source}"
+    lines = [title, "", setup, "", method, "", comparison_markdown(metrics), ""]
     lines += [f"![{f}]({f})\n" for f in figures]
     return "\n".join(lines)

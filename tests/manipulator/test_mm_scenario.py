@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import tomllib
 from pathlib import Path
@@ -13,9 +14,9 @@ from matplotlib.figure import Figure
 from nonholo.cli import main
 from nonholo.exceptions import ScenarioError
 from nonholo.manipulator.controllers import DecentralizedTracking, WholeBodyIOL
-from nonholo.manipulator.plots import plot_result, plot_top_view
-from nonholo.manipulator.results import ManipulatorResult
+from nonholo.results import SimResult
 from nonholo.scenario import load_scenario, parse_scenario
+from nonholo.viz.arm import plot_result, plot_top_view
 
 ROOT = Path(__file__).parents[2]
 SCENARIOS = ROOT / "scenarios"
@@ -103,7 +104,7 @@ def test_simulate_manipulator_writes_results_and_plots(tmp_path: Path, capsys):
 def test_decentralized_scenario_runs_and_reports_platform_metrics():
     sc = parse_scenario(_short("mm_circle.toml", t_final=0.3), "mm_circle.toml")
     res = sc.run()
-    assert isinstance(res, ManipulatorResult)
+    assert isinstance(res, SimResult) and res.has_arm
     assert res.e is not None and res.e.shape == (31, 3)
     assert "base_rms_position_error" in res.metrics
 
@@ -208,18 +209,39 @@ def test_cli_bad_arm_exits_2_one_line_nothing_written(tmp_path: Path, capsys):
     assert not out.exists()
 
 
-def test_compensation_comparison_table(tmp_path: Path, capsys):
-    from nonholo.manipulator.compare import main as compare_main
-
+@pytest.mark.slow
+def test_compare_runs_the_law_with_and_without_compensation(tmp_path: Path, capsys):
     sc = tmp_path / "c.toml"
     sc.write_text(_toml(_short("mm_circle.toml", t_final=0.3)))
-    assert compare_main([str(sc)]) == 0
-    table = capsys.readouterr().out.splitlines()
-    assert len(table) == 4 and table[2].split("|")[2].strip() == "with"
-    assert table[3].split("|")[2].strip() == "without"
-    assert compare_main([str(SCENARIOS / "line.toml")]) == 2
+    out = tmp_path / "out"
+    names = "compensated,uncompensated"
+    assert main(["compare", str(sc), "--controllers", names, "--out", str(out)]) == 0
+    rows = (out / "metrics.csv").read_text().splitlines()
+    assert rows[0].split(",")[:2] == ["controller", "ee_rms_error"]
+    assert [r.split(",")[0] for r in rows[1:]] == ["compensated", "uncompensated"]
+    for name in ("REPORT.md", "compare_ee_paths.png", "compare_ee_errors.png"):
+        assert (out / name).stat().st_size > 0, name
+    # each controller's own run is saved with its arm
+    with np.load(out / "uncompensated" / "result.npz") as z:
+        assert z["joints"].shape == (31, 2) and z["arm_points"].shape == (31, 4, 3)
+    # the same two runs through the library: the table holds their metrics
+    scen = load_scenario(sc)
+    for comp, row in zip((True, False), rows[1:], strict=True):
+        ctrl = dataclasses.replace(scen.controller, compensate=comp)
+        m = dataclasses.replace(scen, controller=ctrl).run().metrics
+        assert float(row.split(",")[1]) == pytest.approx(m["ee_rms_error"], rel=1e-9)
+    capsys.readouterr()
+    bad = main(["compare", str(sc), "--controllers", "lqr", "--out", str(tmp_path / "o")])
+    assert bad == 2
     err = capsys.readouterr().err
-    assert "not a mobile-manipulator scenario" in err and err.count("\n") == 1
+    assert "unknown controller 'lqr' for a mobile manipulator" in err
+    assert "compensated, uncompensated" in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
+    argv = ["compare", str(sc), "--controllers", names, "--attraction", "0.5", "--out"]
+    assert main([*argv, str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "--attraction = 0.5" in err and "mobile manipulator" in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
 
 
 SPATIAL_DH = """
