@@ -59,7 +59,7 @@ def test_the_plan_runs_the_law_of_robust_with_the_nominal_model() -> None:
         ({"[uncertainty]\n": '[uncertainty]\n"robust.kv" = { dist = "uniform", low = 5, high = 9 }\n'},
          ScenarioError, r"\[uncertainty\] 'robust.kv': \[robust\] declares the law's bounds"),
         ({"kappa = 0.05": "kappa = 0.05\ngain = 2.0"}, ScenarioError,
-         r"\[robust\] gain: unknown key"),
+         r"\[robust\] unknown key 'gain'"),
     ],
 )  # fmt: skip
 def test_bad_manipulator_plans_are_refused_in_one_line(

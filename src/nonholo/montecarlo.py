@@ -79,7 +79,7 @@ from nonholo._progress import set_quiet
 from nonholo._validation import show
 from nonholo.exceptions import ScenarioError, SimulationError
 from nonholo.results import SimResult, _jsonable, atomic_write_bytes, atomic_write_text
-from nonholo.scenario import Scenario, _Reader, parse_scenario
+from nonholo.scenario import Scenario, TableReader, parse_scenario
 from nonholo.uncertainty import (
     RUN_TABLES,
     Uncertain,
@@ -201,7 +201,7 @@ class MonteCarloPlan:
 def _settings(
     raw: dict[str, Any], nominal: Scenario, source: str, block: int | None
 ) -> MonteCarloSettings:
-    r = _Reader(source, "montecarlo", raw.get("montecarlo", {}), _MC_KEYS)
+    r = TableReader(source, "montecarlo", raw.get("montecarlo", {}), _MC_KEYS)
     t_final = float(nominal.sim["t_final"])
     tol = r.number("tolerance", 0.05)
     settle_by = r.number("settle_by", t_final / 2)
@@ -549,12 +549,10 @@ def _stack_scenarios(scenarios: list[Scenario]) -> tuple[Scenario | None, str | 
         return None, str(exc)
     q0 = np.array([s.q0 for s in scenarios], dtype=float)
     V0 = None if first.V0 is None else np.array([s.V0 for s in scenarios], dtype=float)
-    if not isinstance(first, Scenario):  # a manipulator scenario: its own type
-        return dataclasses.replace(
-            first, plant=plant, controller=controller, reference=reference, q0=q0, V0=V0,
-            sim=sim, raw={},
-        ), None  # fmt: skip
-    stacked = Scenario(plant, controller, reference, q0, V0, sim, first.source, {})  # type: ignore[arg-type]
+    stacked = dataclasses.replace(
+        first, plant=plant, controller=controller, reference=reference, q0=q0, V0=V0,
+        sim=sim, raw={},
+    )  # fmt: skip
     return stacked, None
 
 
@@ -631,7 +629,7 @@ def _record(
 ) -> tuple[str, dict[str, Any]]:
     """Status and metrics of robot ``i`` of ``res`` (``i = None``: a single run)."""
     assert res is not None
-    if hasattr(res, "ee_error"):
+    if res.has_arm:
         return _manipulator_record(res, i, settings)
     metrics = {k: (v if i is None else v[i]) for k, v in res.metrics.items()}
     e = res.e if i is None else res.e[i]

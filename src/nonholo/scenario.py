@@ -742,10 +742,6 @@ class TableReader:
             self.fail(f"[{self.table}] {exc}")
 
 
-#: The former name of :class:`TableReader` (read by modules not yet moved to the new name).
-_Reader = TableReader
-
-
 def _platform_params(r: TableReader, base: PlatformParams | None) -> PlatformParams:
     base = base or PlatformParams()
     values = {k: r.number(k, getattr(base, k)) for k in _PLATFORM_KEYS if k != "model"}
