@@ -195,7 +195,7 @@ def test_delay_degrades_tracking_and_the_delayed_run_is_compiled() -> None:
     [
         ({"q_std": (-0.1, 0.0, 0.0)}, r"q_std\[0\] = -0.1: a standard deviation must be >= 0"),
         ({"V_std": (0.0, float("nan"))}, r"V_std = .*: must be finite"),
-        ({"V_std": (0.1,)}, r"V_std = .*: must have 2 entries"),
+        ({"V_std": (0.1,)}, r"V_std has shape \(1,\): must be 2 numbers"),
         ({"q_std": [[0.1, 0.1, 0.1]]}, r"q_std has shape \(1, 3\): must be 3 numbers"),
         ({"seed": -3}, r"seed = -3: a seed must be >= 0"),
         ({"seed": 0.5}, r"seed = 0.5: must be a whole number"),
@@ -219,6 +219,10 @@ def test_bad_sensors_are_refused(kwargs, pattern) -> None:
             r"method = 'rk45': sensor noise needs method 'rk4'",
         ),
         ({"sensor": 1.0}, r"sensor = 1.0: must be a nonholo.sensing.Sensor or None"),
+        (
+            {"sensor": Sensor(q_std=(0.1, 0.1, 0.1, 0.1))},
+            r"q_std = \[0.1, 0.1, 0.1, 0.1\]: has 4 entries; a Platform measures 3",
+        ),
         (
             {"sensor": Sensor(seed=np.array([1, 2, 3]))},
             r"batch sizes disagree: q0 has 2 robots; sensor(\.seed)? has 3",

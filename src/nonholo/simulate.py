@@ -43,7 +43,7 @@ from nonholo._validation import (
 )
 from nonholo.controllers.base import KinematicController, TorqueController
 from nonholo.exceptions import SimulationError
-from nonholo.kernels.builder import NotCompilable, compiled_method, loop_parts
+from nonholo.kernels.builder import REF_ROWS, NotCompilable, compiled_method, loop_parts
 from nonholo.models.kinematic import KinematicPlatform
 from nonholo.models.platform import Platform
 from nonholo.references.base import Reference, RefSample, sample_for
@@ -66,6 +66,8 @@ class _DynamicLoop:
         self.nz = controller.n_states
         self.nx = 5 + self.nz
         self.nu = 4 + self.nz
+        # a sampled controller sees (q, V) and sends the wheel torques to the plant
+        self.n_inputs, self.n_measured = 2, 5
 
     def control(self, t: float, x: np.ndarray, ref: RefSample) -> np.ndarray:
         out = self.controller.output(t, x[:, :3], x[:, 3:5], x[:, 5:], ref)
@@ -117,6 +119,8 @@ class _KinematicLoop:
     """Kinematic platform + velocity law on states ``x = q``, shape (N, 3)."""
 
     nx, nu, nz = 3, 2, 0
+    # a sampled controller sees q and sends the velocity (V = V_c) to the plant
+    n_inputs, n_measured = 2, 3
 
     def __init__(self, plant: KinematicPlatform, controller: KinematicController) -> None:
         self.plant, self.controller = plant, controller
@@ -418,6 +422,8 @@ def simulate(
     # ---- sensor and delay: a sampled controller on the RK4 grid
     if sensor is not None and not isinstance(sensor, Sensor):
         raise ValueError(f"sensor = {sensor!r}: must be a nonholo.sensing.Sensor or None")
+    if sensor is not None:
+        sensor.check_plant(3, 2, f"a {type(plant).__name__}")
     n_delay = check_delay(delay, dt)
     sampled = sensor is not None or n_delay > 0
     if sampled:
@@ -483,15 +489,7 @@ def simulate(
     }
     if sampled:
         info["delay"] = n_delay * dt
-        info["sensor"] = (
-            None
-            if sensor is None
-            else {
-                "q_std": sensor.q_std.tolist(),
-                "V_std": sensor.V_std.tolist(),
-                "seed": np.asarray(sensor.seed).tolist(),
-            }
-        )
+        info["sensor"] = None if sensor is None else sensor.as_dict()
 
     # ---- integrate (the peak memory checked first: ceil(n_steps / output_every) + 1 samples)
     n_out = -(-n_steps // output_every) + 1
@@ -631,16 +629,18 @@ def _reference_table(
     return table, idx
 
 
-def _noise(sensor: Sensor | None, n: int, n_samples: int) -> np.ndarray:
-    """Every measurement-noise sample of a run, (1 or N, samples, 5): ``NoiseStream``'s draws.
+def _noise(sensor: Sensor | None, n: int, n_samples: int, n_meas: int) -> np.ndarray:
+    """Every measurement-noise sample of a run, (1 or N, samples, width): ``NoiseStream``'s draws.
 
     Robot i's (or the shared) generator ``default_rng(seed_i)`` gives its standard normals in
-    sequence, so drawing them at once gives the numbers the stream draws chunk by chunk.
+    sequence, so drawing them at once gives the numbers the stream draws chunk by chunk. The
+    width is the sensor's (:attr:`Sensor.width`, at least ``n_meas``); ``n_meas`` without one.
     """
     if sensor is None:
-        return np.zeros((1, n_samples, 5))
+        return np.zeros((1, n_samples, n_meas))
     stream = sensor.stream(n)
-    return np.stack([rng.standard_normal((n_samples, 5)) * stream.std for rng in stream.rngs])
+    width = stream.std.size
+    return np.stack([rng.standard_normal((n_samples, width)) * stream.std for rng in stream.rngs])
 
 
 def _compiled_sampled_run(
@@ -655,6 +655,35 @@ def _compiled_sampled_run(
     n_delay: int,
 ) -> tuple[tuple[np.ndarray, ...] | None, str]:
     """``_rk4`` with a sampled controller in the compiled core; ``(None, why)`` when a part has no compiled form."""
+    n = x0.shape[0]
+    return compiled_sampled_loop(
+        loop, lambda: _reference_table(reference, loop.plant.com_offset, dt, n_steps, n),
+        x0, dt, n_steps, hold, out_idx, sensor, n_delay,
+        zdot_row=4 if isinstance(loop, _DynamicLoop) else 2, label=_label(loop, n),
+    )  # fmt: skip
+
+
+def compiled_sampled_loop(
+    loop: Any,
+    reference_table: Callable[[], tuple[np.ndarray, np.ndarray]],
+    x0: np.ndarray,
+    dt: float,
+    n_steps: int,
+    hold: int,
+    out_idx: np.ndarray,
+    sensor: Sensor | None,
+    n_delay: int,
+    *,
+    zdot_row: int,
+    label: str,
+    ref_rows: int = REF_ROWS,
+) -> tuple[tuple[np.ndarray, ...] | None, str]:
+    """Any loop's ``_rk4`` with a sampled controller, compiled: ``((X, U, D, Y, threads), "")``.
+
+    ``(None, why)`` when a part has no compiled form. The loop declares its ``n_measured``
+    and ``n_inputs`` columns; ``reference_table()`` gives its ``(table, index)`` on the
+    half-step grid (blocks of ``ref_rows``), built only once the loop has compiled.
+    """
     from nonholo.kernels import compose, jit
 
     try:
@@ -664,22 +693,21 @@ def _compiled_sampled_run(
     if not jit.numba_available():
         return None, "numba cannot be imported (a broken install: pip install --force-reinstall numba)"
     n = x0.shape[0]
-    dynamic = isinstance(loop, _DynamicLoop)
-    n_meas = 5 if dynamic else 3
+    n_meas, n_in = loop.n_measured, loop.n_inputs
     try:
         composed = compose.compose_sampled(
-            n, loop.nx - loop.nz, loop.nz, loop.nu, 4 if dynamic else 2, n_meas, make_rate,
-            make_control, label=_label(loop, n) + " with a sampled controller",
-            half_steps=2 * n_steps + 1,
+            n, loop.nx - loop.nz, loop.nz, loop.nu, zdot_row, n_meas, n_in, make_rate,
+            make_control, label=label + " with a sampled controller",
+            half_steps=2 * n_steps + 1, ref_rows=ref_rows,
         )  # fmt: skip
     except NotCompilable as exc:
         return None, str(exc)
-    table, idx = _reference_table(reference, loop.plant.com_offset, dt, n_steps, n)
+    table, idx = reference_table()
     n_samples = len(range(0, n_steps, hold)) + (n_steps % hold == 0)
-    noise = _noise(sensor, n, n_samples)
+    noise = _noise(sensor, n, n_samples, n_meas)
     out = np.ascontiguousarray(out_idx, dtype=np.int64)
     result = compose.run_sampled(
-        composed, x0, table, idx, noise, dt, n_steps, hold, n_delay, out, n_meas
+        composed, x0, table, idx, noise, dt, n_steps, hold, n_delay, out, n_meas, n_in
     )
     return result, ""
 
@@ -732,19 +760,18 @@ def _rk4(
     """Classical RK4, the one numpy integrator of the platform's closed loops.
 
     ``hold = None``: the controller at every stage (a smooth ODE). Otherwise a sampled
-    controller: every ``hold`` steps it sees ``x + noise`` (q and V columns; no noise without
-    a stream); its output ``u`` is held, and its plant part ``u[:, :2]`` (wheel torques; a
-    kinematic plant's velocity; a loop's ``n_inputs`` columns if it has that attribute, with
-    ``n_measured`` measured columns) reaches the plant ``n_delay`` steps later; until the first
-    arrival the plant gets zeros. With neither noise nor delay that is the zero-order hold.
+    controller: every ``hold`` steps it sees ``x + noise`` on the loop's first ``n_measured``
+    state columns (the platform's q and V, the kinematic platform's q, the manipulator's q and
+    nu; no noise without a stream); its output ``u`` is held, and its plant part, the first
+    ``loop.n_inputs`` columns (wheel torques; a kinematic plant's velocity; wheel and joint
+    torques), reaches the plant ``n_delay`` steps later; until the first arrival the plant gets
+    zeros. With neither noise nor delay that is the zero-order hold.
     Returns ``(X, U, (D, Y))``: state, commanded control, delivered plant input and the
     measurement the held command came from, at ``out_idx`` steps, shape (N, T, n) (D and Y
     only filled for a held controller).
     """
     n = x.shape[0]
-    # the measured columns and the plant's inputs: a loop may say (the mobile manipulator)
-    n_meas = getattr(loop, "n_measured", 5 if isinstance(loop, _DynamicLoop) else 3)
-    n_in = getattr(loop, "n_inputs", 2)
+    n_meas, n_in = loop.n_measured, loop.n_inputs
     T = len(out_idx)
     X, U = np.empty((n, T, loop.nx)), np.empty((n, T, loop.nu))
     D, Y = np.empty((n, T, n_in)), np.empty((n, T, n_meas))

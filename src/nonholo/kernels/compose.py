@@ -348,19 +348,22 @@ def compose_sampled(
     nu: int,
     zdot_row: int,
     n_meas: int,
+    n_in: int,
     make_rate: Callable[[Builder], Emitter],
     make_control: Callable[[Builder], Emitter],
     width: int | None = None,
     label: str = "a closed loop of the simulation core",
     half_steps: int = 0,
+    ref_rows: int = REF_ROWS,
 ) -> Composed:
     """The closed loop under a sampled controller: ``simulate._rk4`` with noise and delay, compiled.
 
     Every ``hold`` steps the controller sees the state plus the measurement noise on its first
-    ``n_meas`` entries; its output is held, and its plant part (the first two outputs) reaches
-    the plant ``n_delay`` steps later, through a queue of the sent outputs (the plant gets
-    zeros until the first arrives). Arguments as :func:`compose`; the module's ``chunk``
-    also records the delivered plant input and the measurement.
+    ``n_meas`` entries; its output is held, and its plant part (the first ``n_in`` outputs:
+    the platform's two wheel torques, the mobile manipulator's wheel and joint torques)
+    reaches the plant ``n_delay`` steps later, through a queue of the sent outputs (the plant
+    gets zeros until the first arrives). Other arguments as :func:`compose`; the module's
+    ``chunk`` also records the delivered plant input and the measurement.
     """
     width = chunk_width(n) if width is None else int(width)
     nx = plant_nx + nz
@@ -368,8 +371,8 @@ def compose_sampled(
     RUP = RU + nu  # the plant's input: the held output with the delivered plant part
     RM = RUP + nu  # the state the controller sees
     RD = RM + nx  # the delivered plant part
-    RR = RD + 2
-    b = Builder(n, RR + REF_ROWS, half_steps)
+    RR = RD + n_in
+    b = Builder(n, RR + ref_rows, half_steps)
     emit_rate = make_rate(b)
     emit_control = make_control(b)
     b.take()
@@ -391,7 +394,7 @@ def compose_sampled(
         stages += ["    " + line for line in _rk4_update(s, nx, RX, RY, RK1, RS, RK)]
     prow, P = b.param_table()
     source = _SAMPLED_TEMPLATE.format(
-        load_reference=_LOAD_REFERENCE.format(ref_rows=REF_ROWS, width=width, RR=RR)
+        load_reference=_LOAD_REFERENCE.format(ref_rows=ref_rows, width=width, RR=RR)
         + _time_loader(b.time_terms, width),
         sample_time=(
             "    load_time(W, m, time_tab, time_idx, lo, 2 * k)\n" if b.time_terms else ""
@@ -403,6 +406,7 @@ def compose_sampled(
         nx=nx,
         nu=nu,
         n_meas=n_meas,
+        n_in=n_in,
         RX=RX,
         RY=RY,
         RU=RU,
@@ -410,7 +414,7 @@ def compose_sampled(
         RM=RM,
         RD=RD,
         RR=RR,
-        ref_rows=REF_ROWS,
+        ref_rows=ref_rows,
         stages=_block(stages, 8),
     )
     module, key = _load(source, label=label)
@@ -432,15 +436,16 @@ def run_sampled(
     n_delay: int,
     out_idx: np.ndarray,
     n_meas: int,
+    n_in: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
-    """Run a :func:`compose_sampled` loop: ``(X, U, D, Y, threads)``.
+    """Run a :func:`compose_sampled` loop (of ``n_meas`` and ``n_in``): ``(X, U, D, Y, threads)``.
 
-    ``noise`` is (1 or N, samples, 5): every robot's (or the shared) measurement noise.
+    ``noise`` is (1 or N, samples, >= n_meas): every robot's (or the shared) measurement noise.
     """
     n = x0.shape[0]
     T = out_idx.size
     X, U = np.empty((n, T, composed.nx)), np.empty((n, T, composed.nu))
-    D, Y = np.empty((n, T, 2)), np.empty((n, T, n_meas))
+    D, Y = np.empty((n, T, n_in)), np.empty((n, T, n_meas))
     width = composed.width
     chunks = range(-(-n // width))
     threads = min(_threads(), len(chunks))
@@ -893,7 +898,7 @@ def chunk(c, x_init, P, prow, ref_tab, ref_idx, time_tab, time_idx, noise, dt, n
         for a in range(prow.size):
             W[prow[a], j] = P[i, a]
     arrival = np.empty(queue, dtype=np.int64)
-    sent = np.zeros((queue, 2, {width}))
+    sent = np.zeros((queue, {n_in}, {width}))
     head = 0
     tail = 0
     count = 0
@@ -905,16 +910,16 @@ def chunk(c, x_init, P, prow, ref_tab, ref_idx, time_tab, time_idx, noise, dt, n
             sample(Wf, W, m, lo, k, dt, ref_tab, ref_idx, time_tab, time_idx, noise, count, arrays)
             count += 1
             q = tail % queue
-            for j in range({width}):
-                sent[q, 0, j] = W[{RU}, j]
-                sent[q, 1, j] = W[{RU} + 1, j]
+            for a in range({n_in}):
+                for j in range({width}):
+                    sent[q, a, j] = W[{RU} + a, j]
             arrival[q] = k + n_delay
             tail += 1
         while head < tail and arrival[head % queue] <= k:
             q = head % queue
-            for j in range({width}):
-                W[{RD}, j] = sent[q, 0, j]
-                W[{RD} + 1, j] = sent[q, 1, j]
+            for a in range({n_in}):
+                for j in range({width}):
+                    W[{RD} + a, j] = sent[q, a, j]
             head += 1
         if out_idx[slot] == k:
             for j in range(m):
@@ -922,8 +927,8 @@ def chunk(c, x_init, P, prow, ref_tab, ref_idx, time_tab, time_idx, noise, dt, n
                     X[lo + j, slot, a] = W[{RX} + a, j]
                 for a in range({nu}):
                     U[lo + j, slot, a] = W[{RU} + a, j]
-                D[lo + j, slot, 0] = W[{RD}, j]
-                D[lo + j, slot, 1] = W[{RD} + 1, j]
+                for a in range({n_in}):
+                    D[lo + j, slot, a] = W[{RD} + a, j]
                 for a in range({n_meas}):
                     Y[lo + j, slot, a] = W[{RM} + a, j]
             slot += 1
@@ -933,8 +938,8 @@ def chunk(c, x_init, P, prow, ref_tab, ref_idx, time_tab, time_idx, noise, dt, n
         for j in range({width}):
             for a in range({nu}):
                 W[{RUP} + a, j] = W[{RU} + a, j]
-            W[{RUP}, j] = W[{RD}, j]
-            W[{RUP} + 1, j] = W[{RD} + 1, j]
+            for a in range({n_in}):
+                W[{RUP} + a, j] = W[{RD} + a, j]
             for a in range({nx}):
                 W[{RY} + a, j] = W[{RX} + a, j]
 {stages}

@@ -57,6 +57,10 @@ NPZ_FIELDS = (
     "com_offset",
     "half_track",
     "wheel_radius",
+    # a sampled controller's (sensor noise or delay): what reached the plant, what it saw
+    "tau_delivered",
+    "q_measured",
+    "nu_measured",
 )
 
 
@@ -79,6 +83,11 @@ class ManipulatorResult:
     plant, controller, reference :
         What was simulated.
     info : dict
+    tau_delivered : ndarray, shape ([N,] T, 2 + n), optional
+        Under sensor noise or a delay: the torques the plant received (the held command,
+        ``delay`` late; zeros before the first arrives).
+    q_measured, nu_measured : ndarray, shape ([N,] T, 3 + n) and ([N,] T, 2 + n), optional
+        Under sensor noise or a delay: the measurement the held command came from.
     """
 
     t: np.ndarray
@@ -91,6 +100,9 @@ class ManipulatorResult:
     controller: Any
     reference: Any
     info: dict[str, Any] = field(default_factory=dict)
+    tau_delivered: np.ndarray | None = None
+    q_measured: np.ndarray | None = None
+    nu_measured: np.ndarray | None = None
 
     @classmethod
     def from_arrays(
@@ -103,9 +115,17 @@ class ManipulatorResult:
         controller: Any,
         reference: Any,
         info: dict[str, Any],
+        seen: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> ManipulatorResult:
-        """Split the packed state ``(q, nu, z)`` and control ``(tau, V_c, z_dot)``."""
+        """Split the packed state ``(q, nu, z)`` and control ``(tau, V_c, z_dot)``.
+
+        ``seen``: a sampled controller's delivered torques and measurement ``(q, nu)``.
+        """
         nq, nn = plant.n_q, plant.n_nu
+        extras = {}
+        if seen is not None:
+            D, Y = seen
+            extras = {"tau_delivered": D, "q_measured": Y[..., :nq], "nu_measured": Y[..., nq:]}
         return cls(
             t=t,
             q_full=X[..., :nq],
@@ -117,6 +137,7 @@ class ManipulatorResult:
             controller=controller,
             reference=reference,
             info=info,
+            **extras,
         )
 
     @property

@@ -2,7 +2,9 @@
 
 State per robot ``x = (q, nu, z)``: ``3 + n`` coordinates, ``2 + n`` reduced velocities and
 the controller's ``n_states``. The controller runs at every RK4 stage (a smooth ODE, 4th
-order), or is held over a ``control_period`` (zero-order hold). The reference does not depend
+order), or is held over a ``control_period`` (zero-order hold), or is sampled: a ``sensor``
+adds seeded noise to the ``q`` and ``nu`` it sees, a ``delay`` holds back its wheel and joint
+torques (``simulate._rk4``'s sampled controller, numpy or compiled). The reference does not depend
 on the state, so it is sampled once on the half-step grid, as :func:`nonholo.simulate` does.
 Only ``method="rk4"`` is offered here: the integrator is :func:`nonholo.simulate`'s own (its
 numpy ``_rk4``, or the compiled loop the core composes from the plant's and the controller's
@@ -24,7 +26,15 @@ from nonholo.exceptions import SimulationError
 from nonholo.kernels.builder import NotCompilable
 from nonholo.manipulator.loop import ManipulatorLoop
 from nonholo.manipulator.references import WholeBodyReference
-from nonholo.simulate import _half_step_times, _rk4, check_timing, raise_first_nonfinite
+from nonholo.sensing import Sensor
+from nonholo.simulate import (
+    _half_step_times,
+    _rk4,
+    check_delay,
+    check_timing,
+    compiled_sampled_loop,
+    raise_first_nonfinite,
+)
 
 __all__ = ["simulate_manipulator"]
 
@@ -41,10 +51,7 @@ def _compiled_run(
     """The loop in the compiled core: ``((X, U), "", threads)``, or ``(None, why, 1)``."""
     from nonholo.kernels import compose, jit
 
-    # the numpy form checks what the compiled one cannot report (a law's missing reference
-    # cart): one evaluation at the start raises its message before anything is compiled
-    first = reference.sample(np.zeros(1), loop.plant.com_offset)[0]
-    loop.control(0.0, x0[:1], first)
+    _first_control(loop, reference, x0)
     try:
         make_rate, make_control = loop.compiled_parts()
     except NotCompilable as exc:
@@ -64,6 +71,35 @@ def _compiled_run(
     out = np.ascontiguousarray(out_idx, dtype=np.int64)
     X, U, threads = composed.run(x0, table, idx, dt, n_steps, hold or 0, out)
     return (X, U), "", threads
+
+
+def _first_control(loop: ManipulatorLoop, reference: WholeBodyReference, x0: np.ndarray) -> None:
+    """The numpy form checks what the compiled one cannot report (a law's missing reference
+    cart): one evaluation at the start raises its message before anything is compiled."""
+    first = reference.sample(np.zeros(1), loop.plant.com_offset)[0]
+    loop.control(0.0, x0[:1], first)
+
+
+def _compiled_sampled_run(
+    loop: ManipulatorLoop,
+    reference: WholeBodyReference,
+    x0: np.ndarray,
+    dt: float,
+    n_steps: int,
+    hold: int,
+    out_idx: np.ndarray,
+    sensor: Sensor | None,
+    n_delay: int,
+) -> tuple[tuple[np.ndarray, ...] | None, str]:
+    """The sampled loop compiled: ``((X, U, D, Y, threads), "")``, or ``(None, why)``."""
+    _first_control(loop, reference, x0)
+    n = x0.shape[0]
+    return compiled_sampled_loop(
+        loop, lambda: (loop.reference_table(reference, dt, n_steps), np.zeros(n, dtype=np.int64)),
+        x0, dt, n_steps, hold, out_idx, sensor, n_delay,
+        zdot_row=loop.zdot_row, label=loop.label(n), ref_rows=loop.ref_rows,
+    )  # fmt: skip
+
 
 log = logging.getLogger(__name__)
 
@@ -96,6 +132,8 @@ def simulate_manipulator(
     output_every: int = 1,
     z0: Any = None,
     fast: bool | None = None,
+    sensor: Sensor | None = None,
+    delay: float = 0.0,
 ) -> Any:
     """Simulate one mobile manipulator or a batch in closed loop (see the module docstring).
 
@@ -104,7 +142,9 @@ def simulate_manipulator(
     those of :func:`nonholo.simulate`, with ``q0`` of shape (3 + n,) or (N, 3 + n) and ``V0``
     (the initial ``nu``) of shape (2 + n,) or (N, 2 + n). ``fast`` selects the compiled
     kinematics and dynamics kernels (default: when numba is importable); ``rtol``, ``atol``
-    belong to adaptive methods and are ignored.
+    belong to adaptive methods and are ignored. ``sensor`` (a :class:`~nonholo.sensing.Sensor`
+    with ``3 + n`` entries of ``q_std`` and ``2 + n`` of ``V_std``) and ``delay`` (s, a whole
+    multiple of ``dt``) make the controller sampled, every ``control_period`` (default ``dt``).
 
     Returns
     -------
@@ -143,6 +183,12 @@ def simulate_manipulator(
         raise ValueError(f"output_every = {show(output_every)}: must be a whole number >= 1")
 
     nq, nn = plant.n_q, plant.n_nu
+    if sensor is not None and not isinstance(sensor, Sensor):
+        raise ValueError(f"sensor = {show(sensor)}: must be a nonholo.sensing.Sensor or None")
+    if sensor is not None:
+        sensor.check_plant(nq, nn, f"a MobileManipulator with {plant.n_joints} joints")
+    n_delay = check_delay(delay, dt)
+    sampled = sensor is not None or n_delay > 0
     q0a = _state("q0", q0, nq)
     V0a = np.zeros(nn) if V0 is None else _state("V0", V0, nn)
     nz = int(controller.n_states)
@@ -154,8 +200,12 @@ def simulate_manipulator(
         z0a = _state("z0", z0, nz)
         if z0a.ndim == 2:
             sizes.add(z0a.shape[0])
+    if sensor is not None and sensor.batch_size is not None:
+        sizes.add(sensor.batch_size)
     if len(sizes) > 1:
-        raise ValueError(f"batch sizes disagree: q0, V0 and z0 have {sorted(sizes)} rows")
+        raise ValueError(
+            f"batch sizes disagree: q0, V0, z0 and the sensor's seeds have {sorted(sizes)} rows"
+        )
     if 0 in sizes:
         raise ValueError("q0 holds no robot: a batch needs N >= 1")
     batched = bool(sizes)
@@ -186,8 +236,18 @@ def simulate_manipulator(
     t_out = np.minimum(out_idx * dt, reference.duration)
     started = time.perf_counter()
     kernel, why, threads = "numpy", "", 1
-    arrays = None
-    if fast is not False:
+    arrays = seen = None
+    if sampled and fast is not False:
+        ran, why = _compiled_sampled_run(
+            loop, reference, x0, dt, n_steps, hold or 1, out_idx, sensor, n_delay
+        )
+        if ran is None and fast:
+            raise ValueError(f"fast = True: {why}")
+        if ran is not None:
+            X_, U_, D_, Y_, threads = ran
+            arrays, seen = (X_, U_), (D_, Y_)
+        kernel = "compiled" if arrays is not None else "numpy"
+    elif fast is not False:
         arrays, why, threads = _compiled_run(loop, reference, x0, dt, n_steps, hold, out_idx)
         if arrays is None and fast:
             raise ValueError(f"fast = True: {why}")
@@ -198,7 +258,13 @@ def simulate_manipulator(
         # (time, robot, quantity); numpy's own warnings would only precede that message.
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             try:
-                arrays = _rk4(loop, ref, x0, dt, n_steps, hold, out_idx)[:2]
+                if sampled:
+                    noise = sensor.stream(n) if sensor is not None else None
+                    *arrays, seen = _rk4(
+                        loop, ref, x0, dt, n_steps, hold or 1, out_idx, noise, n_delay
+                    )
+                else:
+                    arrays = _rk4(loop, ref, x0, dt, n_steps, hold, out_idx)[:2]
             except np.linalg.LinAlgError as exc:  # a stage state overflowed into the solves
                 raise SimulationError(
                     f"simulation became non-finite: {exc} in a stage of an RK4 step (the "
@@ -217,6 +283,7 @@ def simulate_manipulator(
     log.info("manipulator: %d robots x %d steps in %.3g s", n, n_steps, wall)
     if not batched:
         X, U = X[0], U[0]
+        seen = None if seen is None else (seen[0][0], seen[1][0])
     info = {
         "method": "rk4",
         "dt": dt,
@@ -230,6 +297,10 @@ def simulate_manipulator(
     }
     if why and kernel == "numpy":
         info["kernel_reason"] = why
+    if sampled:
+        info["delay"] = n_delay * dt
+        info["sensor"] = None if sensor is None else sensor.as_dict()
     return ManipulatorResult.from_arrays(
-        t_out, X, U, plant=plant, controller=controller, reference=reference, info=info
-    )
+        t_out, X, U, plant=plant, controller=controller, reference=reference, info=info,
+        seen=seen,
+    )  # fmt: skip
