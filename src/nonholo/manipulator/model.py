@@ -701,15 +701,27 @@ class MobileManipulator:
 
     # ------------------------------------------------------------------ closed loop
     def simulate_closed_loop(
-        self, controller: Any, reference: Any, q0: Any, V0: Any = None, **kwargs: Any
+        self,
+        controller: Any,
+        reference: Any,
+        q0: Any,
+        V0: Any = None,
+        *,
+        sensor: Any = None,
+        delay: float = 0.0,
+        **kwargs: Any,
     ) -> Any:
         """Whole-body closed loop, called by :func:`nonholo.simulate` (its keyword arguments).
 
-        See :func:`nonholo.manipulator.simulate.simulate_manipulator`.
+        See :func:`nonholo.manipulator.simulate.simulate_manipulator`; ``sensor`` and
+        ``delay`` are named here because :func:`nonholo.simulate` refuses them for a plant
+        whose loop does not say it takes them.
         """
         from nonholo.manipulator.simulate import simulate_manipulator
 
-        return simulate_manipulator(self, controller, reference, q0, V0, **kwargs)
+        return simulate_manipulator(
+            self, controller, reference, q0, V0, sensor=sensor, delay=delay, **kwargs
+        )
 
     # ------------------------------------------------------------------ energy
     def kinetic_energy(self, q: np.ndarray, nu: np.ndarray) -> np.ndarray:
