@@ -175,6 +175,14 @@ def _edit(name: str, table: str, **changes) -> dict:
             r"\[simulation\] method = 'dop853'",
         ),
         (_edit("mm_reach.toml", "platform", model="paper"), r"platform.model = 'paper'"),
+        (
+            _edit("mm_reach.toml", "sensor", q_std=[0.01, 0.01, 0.01]),
+            r"\[sensor\] q_std = \[0.01, 0.01, 0.01\]: must be a list of 5 numbers",
+        ),
+        (
+            _edit("mm_reach.toml", "simulation", delay=0.015),
+            r"\[simulation\] delay = 0.015: must be a whole multiple of dt = 0.01",
+        ),
     ],
 )
 def test_bad_manipulator_scenarios_get_one_line(data, pattern):
@@ -324,3 +332,16 @@ def test_payload_unknown_to_the_controller_and_joint_terms_are_parsed():
     data["payload"] = {"com": [0.0, 0.0, 0.0]}
     with pytest.raises(ScenarioError, match=r"mm.toml: \[payload\] mass is required"):
         parse_scenario(data, "mm.toml")
+
+
+def test_sensor_and_delay_keys_reach_the_run():
+    data = _edit("mm_reach.toml", "simulation", delay=0.02, t_final=0.1)
+    data["sensor"] = {"q_std": [0.01, 0.01, 0.0, 0.02, 0.0], "V_std": [0.0, 0.1, 0.0, 0.0],
+                      "seed": 4}  # fmt: skip
+    sc = parse_scenario(data, "mm.toml")
+    np.testing.assert_array_equal(sc.sim["sensor"].std, [0.01, 0.01, 0, 0.02, 0, 0, 0.1, 0, 0])
+    res = sc.run(fast=False)
+    assert res.info["delay"] == pytest.approx(0.02) and res.info["sensor"]["seed"] == 4
+    assert np.all(res.tau_delivered[:2] == 0)  # two steps of dt = 0.01 before the first arrives
+    np.testing.assert_array_equal(res.q_measured[:, 2] - res.q_full[:, 2], 0.0)  # theta: no noise
+    assert np.all(res.q_measured[:, 3] != res.q_full[:, 3])

@@ -34,7 +34,11 @@ and keys (defaults in brackets)::
     [initial]         q [[0, 0, 0]] (platform pose, or a list of them: a batch),
                       V [[0, 0]] (platform v, w; the joints start at rest)
     [simulation]      t_final [10.0], dt [0.002], method ["rk4"], control_period [none],
-                      output_every [1]
+                      output_every [1], delay [0.0] (s, a whole multiple of dt: the torques
+                      reach the wheels and joints that much later)
+    [sensor]          optional noise on what the controller sees: q_std [zeros] (3 + n:
+                      x, y, theta, joint angles), V_std [zeros] (2 + n: v, w, joint rates),
+                      seed [0] (or one per robot); with it or a delay the law is sampled
 
 Every problem raises :class:`~nonholo.exceptions.ScenarioError` with one line naming the
 file, the table, the key and the rule.
@@ -76,6 +80,7 @@ _TABLES = (
     "initial",
     "simulation",
     "payload",
+    "sensor",
 )
 _ARM_COMMON = ("type", "mount", "joint_limits", "initial", "gravity", *(
     "joint_friction", "joint_coulomb", "joint_coulomb_width", "joint_torque_limit"))
@@ -104,7 +109,7 @@ _LAW_COMMON = (
     "damping",
 )
 _LAW_KEYS = {"whole_body": ("weights",), "decentralized": ("k1", "k2", "ky", "k4")}
-_SIM_KEYS = ("t_final", "dt", "method", "control_period", "output_every")
+_SIM_KEYS = ("t_final", "dt", "method", "control_period", "output_every", "delay")
 
 
 @dataclass(frozen=True, eq=False)
@@ -216,7 +221,8 @@ def parse(data: dict[str, Any], source: str = "<scenario>") -> ManipulatorScenar
         One line naming ``source``, the table and key, and the rule.
     """
     from nonholo.scenario import _PLATFORM_KEYS, REFERENCES, _platform_params, _Reader
-    from nonholo.simulate import check_timing
+    from nonholo.sensing import Sensor
+    from nonholo.simulate import check_delay, check_timing
 
     _Table(source, "top level", data, _TABLES)
     pr = _Reader(source, "platform", data.get("platform", {}), _PLATFORM_KEYS)
@@ -322,6 +328,20 @@ def parse(data: dict[str, Any], source: str = "<scenario>") -> ManipulatorScenar
     }
     if sr.has("control_period"):
         sim["control_period"] = sr.number("control_period")
+    if sr.has("delay"):
+        sim["delay"] = sr.number("delay")
+        try:
+            check_delay(sim["delay"], sim["dt"])
+        except ValueError as exc:
+            sr.fail(f"[simulation] {exc}")
+    if "sensor" in data:
+        nr = _Reader(source, "sensor", data["sensor"], ("q_std", "V_std", "seed"))
+        sim["sensor"] = nr.build(
+            Sensor,
+            q_std=nr.vector("q_std", (0.0,) * plant.n_q, plant.n_q),
+            V_std=nr.vector("V_std", (0.0,) * plant.n_nu, plant.n_nu),
+            seed=nr.seed("seed"),
+        )
     if sim["output_every"] < 1:
         sr.fail(f"[simulation] output_every = {show(sim['output_every'])}: must be >= 1")
     try:
