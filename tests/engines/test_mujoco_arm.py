@@ -28,7 +28,7 @@ from nonholo.engines.mujoco_arm import (  # noqa: E402
     manipulator_from_definition,
     manipulator_mjcf,
 )
-from nonholo.manipulator.arm import Joint  # noqa: E402
+from nonholo.manipulator.arm import Joint, Payload, carrying  # noqa: E402
 from nonholo.manipulator.controllers import WholeBodyIOL  # noqa: E402
 from nonholo.manipulator.references import EECircle, WholeBodyReference  # noqa: E402
 
@@ -76,6 +76,21 @@ def spatial() -> nh.MobileManipulator:
     return nh.MobileManipulator(nh.Platform(PARAMS), arm, (0.15, 0.05, 0.02, 0.0, 0.0, 0.4))
 
 
+def planar_loaded() -> nh.MobileManipulator:
+    """The planar robot carrying a 3 kg point mass at its tool (the robust study's payload)."""
+    return dataclasses.replace(planar(), payload=Payload(mass=3.0))
+
+
+def spatial_loaded() -> nh.MobileManipulator:
+    """The spatial robot with an offset payload of full inertia."""
+    load = Payload(mass=2.0, com=(0.25, 0.03, -0.02), inertia=(0.004, 0.003, 0.002))
+    return dataclasses.replace(spatial(), payload=load)
+
+
+ROBOTS = [planar, spatial, planar_loaded, spatial_loaded]
+IDS = ["planar", "spatial", "planar+payload", "spatial+payload"]
+
+
 def _set(engine: MujocoManipulator, data, q: np.ndarray, q_dot: np.ndarray) -> np.ndarray:
     """Pose the engine at analytic ``(q, q_dot)`` (upright, wheels locked); returns T(q).
 
@@ -99,7 +114,7 @@ def _set(engine: MujocoManipulator, data, q: np.ndarray, q_dot: np.ndarray) -> n
     return T
 
 
-@pytest.mark.parametrize("make", [planar, spatial], ids=["planar", "spatial"])
+@pytest.mark.parametrize("make", ROBOTS, ids=IDS)
 def test_mass_matrix_and_bias_equal_the_newton_euler_model(make, rng):
     mm = make()
     engine = MujocoManipulator(mm)
@@ -133,7 +148,7 @@ def test_mass_matrix_and_bias_equal_the_newton_euler_model(make, rng):
         )
 
 
-@pytest.mark.parametrize("make", [planar, spatial], ids=["planar", "spatial"])
+@pytest.mark.parametrize("make", ROBOTS, ids=IDS)
 def test_total_mass_and_centre_of_mass_match(make, rng):
     mm = make()
     engine = MujocoManipulator(mm)
@@ -141,13 +156,14 @@ def test_total_mass_and_centre_of_mass_match(make, rng):
     data = mujoco.MjData(m)
     q = np.concatenate([rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi, 1 + mm.n_joints)])
     _set(engine, data, q, np.zeros(mm.n_q))
-    total = PARAMS.mass + mm.arm.masses.sum()
+    links = carrying(mm.arm, mm.payload)  # the last link with the payload, as the model has it
+    total = PARAMS.mass + links.masses.sum()
     assert m.body_subtreemass[0] == pytest.approx(total, rel=1e-14)
     f = mm.frames(q)
-    com = (PARAMS.mass * f.o_B + mm.arm.masses @ f.c) / total
+    com = (PARAMS.mass * f.o_B + links.masses @ f.c) / total
     # heights: the platform's own COM at com_height = 0 (the floor); B's z = 0 is the deck
     lift = PARAMS.wheel_radius + deck_height(PARAMS)
-    com[2] += mm.arm.masses.sum() * lift / total
+    com[2] += links.masses.sum() * lift / total
     np.testing.assert_allclose(data.subtree_com[0], com, rtol=0, atol=1e-12)
     ee = data.site_xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "ee")]
     np.testing.assert_allclose(

@@ -96,6 +96,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
+#: Floor on a payload body's principal moments (kg m^2): MuJoCo needs them positive.
+PAYLOAD_MIN_INERTIA = 1e-12
+
+
 def _f(x: float) -> str:
     return repr(float(x))  # shortest text that reads back as the same double
 
@@ -157,6 +161,23 @@ def _arm_bodies(mm: MobileManipulator) -> str:
         f'{indent}<site name="ee" pos="{_vec(arm.tool_p)}" size="{_f(1.3 * radius)}" '
         'rgba="0.84 0.15 0.16 1"/>'
     )
+    payload = mm.payload
+    if payload is not None and payload.mass > 0:
+        # the load in the last link's frame, as manipulator.arm.carrying adds it to that link
+        # (its own body, welded there: the engine sums it into the link as the model does)
+        com = arm.tool_p if payload.com is None else payload.com
+        # MuJoCo refuses a body without positive principal moments (a point mass): each gets
+        # at least PAYLOAD_MIN_INERTIA, 1e-10 of a 1 kg load's inertia at a 0.1 m radius
+        P = payload.inertia + PAYLOAD_MIN_INERTIA * np.eye(3)
+        full = (P[0, 0], P[1, 1], P[2, 2], P[0, 1], P[0, 2], P[1, 2])
+        lines += [
+            f'{indent}<body name="payload" pos="0 0 0">',
+            f'{indent}  <inertial pos="{_vec(com)}" mass="{_f(payload.mass)}" '
+            f'fullinertia="{_vec(full)}"/>',
+            f'{indent}  <geom name="payload" type="sphere" size="{_f(1.6 * radius)}" '
+            f'pos="{_vec(com)}" rgba="0.85 0.6 0.1 1" contype="0" conaffinity="0" mass="0"/>',
+            f"{indent}</body>",
+        ]
     for i in range(n, -1, -1):
         lines.append("  " * i + "</body>")
     return "\n".join("      " + line for line in lines)
