@@ -332,17 +332,20 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         raise InputError(
             "--engine mujoco needs MuJoCo: pip install 'nonholo[mujoco]' (from a checkout: pip install '.[mujoco]')"
         ) from None
-    from nonholo.validate import validate, write_validation
+    from nonholo.manipulator import robust_study
+    from nonholo.validate import validate, validate_study, write_validation
 
+    study = robust_study.is_study(args.scenario)
     try:
-        scenario = load_scenario(args.scenario)
+        scenario = robust_study.load(args.scenario) if study else load_scenario(args.scenario)
     except ScenarioError as exc:
         raise InputError(str(exc)) from None
     options = {
         k: v for k, v in (("timestep", args.timestep), ("friction", args.friction)) if v is not None
     }
     try:
-        report = validate(scenario, args.engine, **options)
+        run = validate_study if study else validate
+        report = run(scenario, args.engine, **options)
     except SimulationError as exc:
         print(f"nonholo validate: {exc}", file=sys.stderr)
         return 1
@@ -354,6 +357,18 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         raise InputError(message) from None
     with _staged(args, out, scenario.source) as tmp:
         write_validation(report, tmp, args.format)
+    if "controllers" in report:  # a mobile manipulator: one line per law
+        for name, c in report["controllers"].items():
+            d, g = c["differences"], c["engine_diagnostics"]
+            print(
+                f"{scenario.source} [{name}]: {args.engine} vs analytic: max end-effector "
+                f"difference {d['ee']['max']:.3g} m, max position difference "
+                f"{max(d['x']['max'], d['y']['max']):.3g} m, "
+                f"{'wheels grip' if g['grip'] else 'wheels slip: ' + g['slip']} "
+                f"(mu = {c['traction']['friction']:.3g}, {c['traction']['friction_source']})"
+            )
+        print(f"wrote {out}/ (validation.json, validation_differences.{args.format})")
+        return 0
     d, g = report["differences"], report["engine_diagnostics"]
     print(
         f"{scenario.source}: {args.engine} vs analytic: max |dv| {d['v']['max']:.3g} m/s, "
@@ -654,7 +669,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "validate", help="run a scenario on the analytic model and in a physics engine"
     )
-    p.add_argument("scenario", help="scenario TOML file (a torque loop, one robot)")
+    p.add_argument(
+        "scenario",
+        help="scenario TOML file (a torque loop, one robot; a mobile manipulator's, or its robust "
+        "study: every law)",
+    )
     p.add_argument("--engine", choices=("mujoco",), default="mujoco", help="physics engine")
     p.add_argument("--out", required=True, help="output directory (created if missing)")
     p.add_argument(

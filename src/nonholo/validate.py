@@ -45,11 +45,15 @@ from nonholo.scenario import Scenario
 
 __all__ = [
     "ENGINES",
+    "ENGINE_UNCERTAINTY",
     "GRIP_MARGIN",
     "LATERAL_MARGIN",
     "TractionEstimate",
+    "engine_study_plant",
     "traction_estimate",
     "validate",
+    "validate_manipulator",
+    "validate_study",
     "validation_figures",
     "wheel_loads",
     "write_validation",
@@ -418,7 +422,8 @@ def validate(scenario: Scenario, engine: str = "mujoco", **engine_options: Any) 
     ----------
     scenario : Scenario
         A torque-loop scenario (a :class:`~nonholo.models.Platform` plant, one robot); a
-        ``[disturbance]`` acts on both plants (held over each ``dt`` in the engine).
+        ``[disturbance]`` acts on both plants (held over each ``dt`` in the engine). A mobile
+        manipulator's scenario goes to :func:`validate_manipulator` (its report instead).
     engine : {"mujoco"}
         The physics engine.
     **engine_options
@@ -468,6 +473,14 @@ def validate(scenario: Scenario, engine: str = "mujoco", **engine_options: Any) 
     >>> report["differences"]["v"]["max"] < 1e-2
     True
     """
+    from nonholo.manipulator import MobileManipulator
+
+    if isinstance(scenario.plant, MobileManipulator):
+        laws = {type(scenario.controller).__name__: scenario.controller}
+        return validate_manipulator(
+            scenario.plant, laws, scenario.reference, scenario.q0, scenario.V0, scenario.sim,
+            scenario.source, engine, **engine_options,
+        )  # fmt: skip
     plant = _engine_plant(scenario, engine, engine_options)  # options checked before any run
     analytic, sim = _analytic_run(scenario)
     plant, estimate, traction = _traction(scenario, engine, engine_options, plant, analytic)
@@ -612,7 +625,8 @@ def write_validation(report: dict[str, Any], out: str | Path, fmt: str = "png") 
     from nonholo.viz.plots import figure_png
 
     out = Path(out)
-    figures = {f"{k}.{fmt}": figure_png(f, fmt) for k, f in validation_figures(report).items()}
+    make = _manipulator_figures if "controllers" in report else validation_figures
+    figures = {f"{k}.{fmt}": figure_png(f, fmt) for k, f in make(report).items()}
     body = {k: v for k, v in report.items() if k != "results"}
     text = json.dumps(_jsonable(body), indent=2) + "\n"
     out.mkdir(parents=True, exist_ok=True)
@@ -623,3 +637,245 @@ def write_validation(report: dict[str, Any], out: str | Path, fmt: str = "png") 
     atomic_write_text(out / "validation.json", text)
     paths.append(out / "validation.json")
     return paths
+
+
+# ---------------------------------------------------------------------- the mobile manipulator
+#: The uncertainty of a robust study the engine reproduces (as bodies of its MJCF).
+ENGINE_UNCERTAINTY = ("payload_mass", "link_scale")
+
+
+def engine_study_plant(study: Any) -> Any:
+    """The true plant of a robust study as the engine builds it: links and an unknown payload.
+
+    The study (:mod:`nonholo.manipulator.robust_study`) makes its true plant by shifting the
+    regressor parameters of the nominal model (links scaled by ``link_scale``; a point mass
+    ``payload_mass`` at the tip of the last link); this is the same robot written as bodies,
+    a :class:`~nonholo.manipulator.MobileManipulator` with the scaled links and a
+    :class:`~nonholo.manipulator.arm.Payload` at the tool point, which
+    :func:`~nonholo.engines.mujoco_arm.manipulator_mjcf` turns into a payload body. Every law
+    of the study keeps the nominal model: the payload is unknown to them.
+
+    Raises
+    ------
+    ValueError
+        For uncertainty the engine has no body for (wheel friction, disturbances, torque
+        limits), naming the key.
+    """
+    from nonholo.manipulator import MobileManipulator, PlanarArm
+    from nonholo.manipulator.arm import Payload
+
+    unc = study.raw.get("uncertainty", {})
+    extra = sorted(set(unc) - set(ENGINE_UNCERTAINTY))
+    if extra:
+        raise ValueError(
+            f"{study.source}: [uncertainty] {extra[0]} = {show(unc[extra[0]])}: the engine "
+            f"validation reproduces {' and '.join(ENGINE_UNCERTAINTY)} only (see "
+            "docs/validation/mm_robust_gentle.toml)"
+        )
+    model = study.scenario.plant
+    if model.payload is not None:
+        raise ValueError(
+            f"{study.source}: [payload]: a study's payload is [uncertainty] payload_mass"
+        )
+    arm, scale = model.arm, float(unc.get("link_scale", 1.0))
+    true_arm = PlanarArm(
+        lengths=arm.lengths, masses=arm.masses * scale, com=arm.com,
+        inertias=arm.link_inertias * scale, joint_limits=arm.joint_limits,
+    )  # fmt: skip
+    payload = Payload(mass=float(unc.get("payload_mass", 0.0)))  # at the tool point
+    return MobileManipulator(
+        model.platform, true_arm, model.mount, gravity=model.gravity, payload=payload
+    )
+
+
+def _arm_agreement(analytic: Any, res: Any, timestep: float, half_track: float) -> dict[str, Any]:
+    """Engine minus model of one manipulator run: states, end effector, slip."""
+    from nonholo.engines.mujoco import slip_account
+
+    n = analytic.plant.n_joints
+    columns = {"x": (0, "q"), "y": (1, "q"), "theta": (2, "q"), "v": (0, "V"), "w": (1, "V")}
+    diff = {
+        k: getattr(res, arr)[:, i] - getattr(analytic, arr)[:, i] for k, (i, arr) in columns.items()
+    }
+    for i in range(n):
+        diff[f"q{i + 1}"] = res.joints[:, i] - analytic.joints[:, i]
+        diff[f"qd{i + 1}"] = res.joint_rates[:, i] - analytic.joint_rates[:, i]
+    out = {
+        k: {"max": float(np.max(np.abs(a))), "rms": float(np.sqrt(np.mean(a * a)))}
+        for k, a in diff.items()
+    }
+    ee = np.linalg.norm(res.ee - analytic.ee, axis=-1)
+    out["ee"] = {"max": float(ee.max()), "rms": float(np.sqrt(np.mean(ee**2)))}
+    slip = slip_account(
+        res.t, res.V, res.slip_lateral, res.slip_longitudinal, res.normal_force,
+        half_track=half_track, timestep=timestep,
+    )  # fmt: skip
+    return {
+        "differences": out,
+        "ee_rms_error": {"analytic": float(analytic.metrics["ee_rms_error"]),
+                         "engine": float(res.metrics["ee_rms_error"])},
+        "engine_diagnostics": {
+            "max_lateral_slip": float(np.max(np.abs(res.slip_lateral))),
+            "max_longitudinal_slip": float(np.max(np.abs(res.slip_longitudinal))),
+            "min_wheel_normal_force": float(np.min(res.normal_force)),
+            "slip": slip,
+            "grip": not slip,
+        },
+    }  # fmt: skip
+
+
+def _arm_traction(
+    engine_plant: Any, analytic: Any, q0: Any, options: dict[str, Any]
+) -> tuple[Any, dict[str, Any]]:
+    """The engine to run a law on, and the traction its analytic run asks of the floor.
+
+    The wheels' longitudinal force is ``|tau_i| / rho``; the floor holds it while it is at most
+    ``mu N_i``, ``N_i`` the wheel's load at rest in the run's initial pose. Without a
+    ``friction`` option, a floor that cannot hold the largest demand is raised to
+    :data:`GRIP_MARGIN` times the need (the analytic wheels roll whatever the torque: the
+    comparison is of the dynamics), and the note says so, as :func:`validate` does for the
+    platform.
+    """
+    from nonholo.engines.mujoco_arm import MujocoManipulator
+
+    rho = float(engine_plant.params.wheel_radius)
+    data = engine_plant.initial_manipulator_data(np.asarray(q0, dtype=float))
+    loads = np.asarray(engine_plant.wheel_diagnostics(data)[2], dtype=float)
+    force = np.abs(np.asarray(analytic.tau)[:, :2]).max(axis=0) / rho
+    needed = float(np.max(force / np.maximum(loads, 1e-9)))
+    friction = float(engine_plant.friction)
+    entry: dict[str, Any] = {
+        "friction_needed": needed,
+        "wheel_loads": loads.tolist(),
+        "peak_wheel_force": force.tolist(),
+        "friction": friction,
+        "friction_source": "given" if "friction" in options else "default",
+    }
+    if needed <= friction or "friction" in options:
+        entry["note"] = f"rolling needs mu >= {needed:.3g}; the floor has {friction:.3g}"
+        return engine_plant, entry
+    raised = _round(GRIP_MARGIN * needed, 2, up=True)
+    plant = MujocoManipulator(engine_plant.manipulator, **{**options, "friction": raised})
+    entry |= {"friction": raised, "friction_source": "raised"}
+    entry["note"] = (
+        f"friction raised from {friction:.3g} to {raised:.3g}: the wheel torques ask "
+        f"{show(force.round(3).tolist())} N of wheels loaded {show(loads.round(3).tolist())} N, "
+        f"rolling needs mu >= {needed:.3g} (--friction {friction:.3g} runs that floor)"
+    )
+    log.warning("%s", entry["note"])
+    return plant, entry
+
+
+def validate_manipulator(
+    plant: Any,
+    laws: dict[str, Any],
+    reference: Any,
+    q0: Any,
+    V0: Any,
+    sim: dict[str, Any],
+    source: str = "<scenario>",
+    engine: str = "mujoco",
+    **engine_options: Any,
+) -> dict[str, Any]:
+    """Run each of ``laws`` on the analytic mobile manipulator ``plant`` and in the engine.
+
+    Both plants are the same robot (the engine's MJCF of ``plant``, its payload a body at the
+    end effector); each law holds its output over each ``dt`` on both (the engine cannot
+    evaluate it inside its step). The analytic run is the numpy loop: the engine's loop
+    evaluates the numpy law anyway, and compiling every law's loop would cost minutes for one
+    run. Where the wheels grip (``grip``: the engine measured no slip,
+    :func:`~nonholo.engines.mujoco.slip_account`) the difference is the engine's model error
+    (wheel spin inertia, soft contacts; ``docs/validation.md``).
+
+    Returns
+    -------
+    dict
+        ``controllers``: per law, ``differences`` (engine minus model: ``max`` and ``rms`` of
+        x, y, theta, v, w, every joint angle ``q<i>`` and rate ``qd<i>``, and the end
+        effector's distance ``ee``), ``ee_rms_error`` (the law's tracking error on each
+        plant) and ``engine_diagnostics``; ``settings``; ``results`` (per law, ``analytic``
+        and ``engine``; not JSON, left out by :func:`write_validation`).
+
+    Raises
+    ------
+    ValueError
+        For an unknown engine, a batch, a sampled run the engine cannot take (sensor, delay),
+        or invalid engine options.
+    """
+    from nonholo.engines.mujoco_arm import MujocoManipulator
+    from nonholo.manipulator import MobileManipulator
+    from nonholo.simulate import simulate
+
+    if engine not in ENGINES:
+        raise ValueError(f"engine = {show(engine)}: must be one of {', '.join(ENGINES)}")
+    if type(plant) is not MobileManipulator:  # a subclass adds terms the engine has not
+        raise ValueError(
+            f"{source}: plant {type(plant).__name__}: the engine reproduces a MobileManipulator "
+            "(links, payload); joint friction, disturbances and torque limits are analytic terms"
+        )
+    if np.ndim(q0) == 2:
+        raise ValueError(f"{source}: validation runs one robot, not a batch")
+    for key in ("sensor", "delay"):
+        if sim.get(key):
+            raise ValueError(f"{source}: [simulation] {key}: the engine's loop takes none; drop it")
+    engine_plant = MujocoManipulator(plant, **engine_options)  # options checked before any run
+    sim = {k: v for k, v in sim.items() if k not in ("fast", "sensor", "delay")}
+    sim["control_period"] = sim.get("control_period") or sim["dt"]
+    controllers, results = {}, {}
+    for name, law in laws.items():
+        analytic = simulate(plant, law, reference, q0, V0, fast=False, **sim)
+        run_plant, traction = _arm_traction(engine_plant, analytic, q0, engine_options)
+        res = simulate(run_plant, law, reference, q0, V0, **{**sim, "method": "rk4"})
+        controllers[name] = _arm_agreement(
+            analytic, res, run_plant.timestep, float(plant.platform.params.half_track)
+        )
+        controllers[name]["traction"] = traction
+        if controllers[name]["engine_diagnostics"]["slip"]:
+            log.warning(
+                "%s (%s): in %s %s",
+                source,
+                name,
+                engine,
+                controllers[name]["engine_diagnostics"]["slip"],
+            )
+        results[name] = {"analytic": analytic, "engine": res}
+    return {
+        "scenario": source,
+        "engine": engine,
+        "controllers": controllers,
+        "settings": {"engine": engine_plant.settings, "simulation": sim},
+        "results": results,
+    }
+
+
+def validate_study(study: Any, engine: str = "mujoco", **engine_options: Any) -> dict[str, Any]:
+    """:func:`validate_manipulator` of every law of a robust study on its true plant.
+
+    The plant is :func:`engine_study_plant` (the payload unknown to every law).
+    """
+    sc = study.scenario
+    return validate_manipulator(
+        engine_study_plant(study), study.laws, sc.reference, sc.q0, sc.V0, sc.sim,
+        study.source, engine, **engine_options,
+    )  # fmt: skip
+
+
+def _manipulator_figures(report: dict[str, Any]) -> dict[str, Any]:
+    """End-effector distance engine-model and lateral slip over time, one line per law."""
+    import matplotlib as mpl
+
+    from nonholo.viz.style import RC, new_figure
+
+    with mpl.rc_context(RC):
+        fig, axes = new_figure(6.5, 5.0, nrows=2, sharex=True)
+        for name, pair in report["results"].items():
+            a, e = pair["analytic"], pair["engine"]
+            axes[0].plot(e.t, np.linalg.norm(e.ee - a.ee, axis=-1), label=name)
+            axes[1].plot(e.t, np.abs(e.slip_lateral).max(axis=-1), label=name)
+        axes[0].set_ylabel("|ee engine - ee model| (m)")
+        axes[0].set_title("MuJoCo minus analytic model, per controller")
+        axes[1].set_ylabel("max lateral wheel slip (m/s)")
+        axes[1].set_xlabel("t (s)")
+        for ax in axes:
+            ax.legend(loc="best")
+    return {"validation_differences": fig}

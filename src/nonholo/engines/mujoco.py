@@ -703,12 +703,15 @@ class MujocoPlatform:
             "hinge_left": int(m.jnt_dofadr[mujoco.mj_name2id(m, obj.mjOBJ_JOINT, "wheel_left")]),
         }
 
-    def initial_data(self, q0: Any, V0: Any = None) -> Any:
+    def initial_data(
+        self, q0: Any, V0: Any = None, rest: tuple[float, np.ndarray] | None = None
+    ) -> Any:
         """A ``mujoco.MjData`` resting on the floor at pose ``q0`` with velocity ``V0``.
 
         The chassis frame (the axle midpoint) is placed ``com_offset`` behind the tracked
         point, the wheels spin at the rolling speeds ``(v +- R w) / rho``, and the contacts
-        start at zero penetration.
+        start at zero penetration. ``rest``: the chassis height and attitude at rest
+        (default :attr:`_rest`; a manipulator's depend on its arm's pose).
         """
         import mujoco
 
@@ -724,7 +727,7 @@ class MujocoPlatform:
         x, y, th = q0
         v, w = V0
         d, rho, R = float(p.com_offset), float(p.wheel_radius), float(p.half_track)
-        z_rest, quat_rest = self._rest
+        z_rest, quat_rest = self._rest if rest is None else rest
         yaw = np.array([np.cos(th / 2), 0.0, 0.0, np.sin(th / 2)])
         quat = np.empty(4)
         mujoco.mju_mulQuat(quat, yaw, quat_rest)

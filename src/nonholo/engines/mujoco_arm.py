@@ -471,25 +471,36 @@ class MujocoManipulator(MujocoPlatform):
 
     @cached_property
     def _rest(self) -> tuple[float, np.ndarray]:
-        """Height and attitude of the chassis at rest, the arm held at zero joint angles.
+        """Height and attitude of the chassis at rest, the arm held at zero joint angles."""
+        return self.rest_at(np.zeros(self.manipulator.n_joints))
+
+    def rest_at(self, joints: Any) -> tuple[float, np.ndarray]:
+        """Height and attitude of the chassis at rest, the arm held at ``joints``.
 
         As :attr:`MujocoPlatform._rest` (1 s from zero penetration without torques), with the
-        arm's joints held at 0 (reset every step) so that a spatial arm does not swing down
-        while the contacts settle.
+        arm's joints held (reset every step) so that a spatial arm does not swing down while
+        the contacts settle. The attitude depends on the arm's pose: its weight (and a
+        payload's) loads the casters and wheels differently as it reaches out, so a run
+        starts from the rest of its own initial joint angles.
         """
         import mujoco
 
+        key = tuple(float(a) for a in np.asarray(joints, dtype=float).ravel())
+        cache = self.__dict__.setdefault("_rests", {})
+        if key in cache:
+            return cache[key]
         m, data = self.mj_model, mujoco.MjData(self.mj_model)
         ids = self.arm_ids
         data.qpos[2] = float(self.params.wheel_radius)
         for _ in range(max(1, round(1.0 / self.timestep))):
             mujoco.mj_step(m, data)
-            data.qpos[ids["qpos"]] = 0.0
+            data.qpos[ids["qpos"]] = key
             data.qvel[ids["dof"]] = 0.0
         quat = data.qpos[3:7].copy()
         quat[3] = 0.0  # keep pitch and roll, drop any yaw drift
         quat /= np.linalg.norm(quat)
-        return float(data.qpos[2]), quat
+        cache[key] = (float(data.qpos[2]), quat)
+        return cache[key]
 
     def initial_manipulator_data(self, q0: Any, V0: Any = None) -> Any:
         """A ``mujoco.MjData`` at rest on the floor at ``q0 = (x, y, theta, q_arm)``, moving
@@ -505,7 +516,7 @@ class MujocoManipulator(MujocoPlatform):
                 f"q0 has shape {q0.shape}, V0 has shape {V0.shape}: the MuJoCo plant simulates "
                 f"one robot, ({mm.n_q},) and ({mm.n_nu},)"
             )
-        data = self.initial_data(q0[:3], V0[:2])
+        data = self.initial_data(q0[:3], V0[:2], rest=self.rest_at(q0[3:]))
         ids = self.arm_ids
         data.qpos[ids["qpos"]] = q0[3:]
         data.qvel[ids["dof"]] = V0[2:]
