@@ -762,7 +762,6 @@ def _arm_traction(
         f"{show(force.round(3).tolist())} N of wheels loaded {show(loads.round(3).tolist())} N, "
         f"rolling needs mu >= {needed:.3g} (--friction {friction:.3g} runs that floor)"
     )
-    log.warning("%s", entry["note"])
     return plant, entry
 
 
@@ -830,6 +829,8 @@ def validate_manipulator(
             analytic, res, run_plant.timestep, float(plant.platform.params.half_track)
         )
         controllers[name]["traction"] = traction
+        if traction["friction_source"] == "raised":
+            log.warning("%s (%s): %s", source, name, traction["note"])
         if controllers[name]["engine_diagnostics"]["slip"]:
             log.warning(
                 "%s (%s): in %s %s",
