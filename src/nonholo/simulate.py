@@ -503,9 +503,11 @@ def simulate(
     arrays = None
     seen = None
     if sampled and fast is not False:
-        compiled, why = _compiled_sampled_run(
-            loop, reference, x0, dt, n_steps, hold or 1, out_idx, sensor, n_delay
-        )
+        compiled, why = compiled_sampled_loop(
+            loop, lambda: _reference_table(reference, d, dt, n_steps, n),
+            x0, dt, n_steps, hold or 1, out_idx, sensor, n_delay,
+            zdot_row=4 if isinstance(loop, _DynamicLoop) else 2, label=_label(loop, n),
+        )  # fmt: skip
         if compiled is None:
             if fast:
                 raise ValueError(f"fast = True: {why}")
@@ -641,26 +643,6 @@ def _noise(sensor: Sensor | None, n: int, n_samples: int, n_meas: int) -> np.nda
     stream = sensor.stream(n)
     width = stream.std.size
     return np.stack([rng.standard_normal((n_samples, width)) * stream.std for rng in stream.rngs])
-
-
-def _compiled_sampled_run(
-    loop: _DynamicLoop | _KinematicLoop,
-    reference: Reference,
-    x0: np.ndarray,
-    dt: float,
-    n_steps: int,
-    hold: int,
-    out_idx: np.ndarray,
-    sensor: Sensor | None,
-    n_delay: int,
-) -> tuple[tuple[np.ndarray, ...] | None, str]:
-    """``_rk4`` with a sampled controller in the compiled core; ``(None, why)`` when a part has no compiled form."""
-    n = x0.shape[0]
-    return compiled_sampled_loop(
-        loop, lambda: _reference_table(reference, loop.plant.com_offset, dt, n_steps, n),
-        x0, dt, n_steps, hold, out_idx, sensor, n_delay,
-        zdot_row=4 if isinstance(loop, _DynamicLoop) else 2, label=_label(loop, n),
-    )  # fmt: skip
 
 
 def compiled_sampled_loop(

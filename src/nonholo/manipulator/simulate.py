@@ -80,27 +80,6 @@ def _first_control(loop: ManipulatorLoop, reference: WholeBodyReference, x0: np.
     loop.control(0.0, x0[:1], first)
 
 
-def _compiled_sampled_run(
-    loop: ManipulatorLoop,
-    reference: WholeBodyReference,
-    x0: np.ndarray,
-    dt: float,
-    n_steps: int,
-    hold: int,
-    out_idx: np.ndarray,
-    sensor: Sensor | None,
-    n_delay: int,
-) -> tuple[tuple[np.ndarray, ...] | None, str]:
-    """The sampled loop compiled: ``((X, U, D, Y, threads), "")``, or ``(None, why)``."""
-    _first_control(loop, reference, x0)
-    n = x0.shape[0]
-    return compiled_sampled_loop(
-        loop, lambda: (loop.reference_table(reference, dt, n_steps), np.zeros(n, dtype=np.int64)),
-        x0, dt, n_steps, hold, out_idx, sensor, n_delay,
-        zdot_row=loop.zdot_row, label=loop.label(n), ref_rows=loop.ref_rows,
-    )  # fmt: skip
-
-
 log = logging.getLogger(__name__)
 
 
@@ -238,9 +217,12 @@ def simulate_manipulator(
     kernel, why, threads = "numpy", "", 1
     arrays = seen = None
     if sampled and fast is not False:
-        ran, why = _compiled_sampled_run(
-            loop, reference, x0, dt, n_steps, hold or 1, out_idx, sensor, n_delay
-        )
+        _first_control(loop, reference, x0)
+        ran, why = compiled_sampled_loop(
+            loop, lambda: (loop.reference_table(reference, dt, n_steps), np.zeros(n, np.int64)),
+            x0, dt, n_steps, hold or 1, out_idx, sensor, n_delay,
+            zdot_row=loop.zdot_row, label=loop.label(n), ref_rows=loop.ref_rows,
+        )  # fmt: skip
         if ran is None and fast:
             raise ValueError(f"fast = True: {why}")
         if ran is not None:
