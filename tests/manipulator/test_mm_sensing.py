@@ -79,3 +79,23 @@ def test_a_sensor_of_the_wrong_width_is_refused(make_planar) -> None:
         _run(mm, (0.0, 0.0, 0.0, 0.2, 1.2), sensor=Sensor(seed=1))
     with pytest.raises(ValueError, match=r"sensor = 1: must be a nonholo.sensing.Sensor"):
         _run(mm, (0.0, 0.0, 0.0, 0.2, 1.2), sensor=1)
+
+
+@pytest.mark.slow
+def test_a_robust_law_on_the_uncertain_study_plant_sampled_matches_numpy() -> None:
+    """Time-only terms (the disturbance), Coulomb friction and torque limits in the sampled loop."""
+    from pathlib import Path
+
+    from nonholo.manipulator import robust_study
+
+    study = robust_study.load(Path(__file__).parents[2] / "scenarios" / "mm_robust.toml")
+    sc, law = study.scenario, study.laws["robust_damping"]
+    kw = {"t_final": 0.2, "dt": 0.005, "delay": 0.01, "control_period": 0.01,
+          "sensor": Sensor((0.001,) * 5, (0.002,) * 4, seed=3)}  # fmt: skip
+    fast = nh.simulate(study.plant, law, sc.reference, sc.q0, sc.V0, **kw)
+    slow = nh.simulate(study.plant, law, sc.reference, sc.q0, sc.V0, fast=False, **kw)
+    assert fast.info["kernel"] == "compiled" and slow.info["kernel"] == "numpy"
+    for name in FIELDS:
+        np.testing.assert_allclose(
+            getattr(fast, name), getattr(slow, name), rtol=1e-10, atol=1e-12, err_msg=name
+        )
