@@ -221,13 +221,20 @@ class SimResult:
         controller: Any,
         reference: Any,
         info: dict[str, Any],
+        seen: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> SimResult:
         """A mobile manipulator's result from its packed recording.
 
         ``X`` holds ``(q, nu, z)`` and ``U`` holds ``(tau, V_c, z_dot)`` at the output times,
         ([N,] T, ...), as :class:`~nonholo.manipulator.loop.ManipulatorLoop` packs them.
+        ``seen``: a sampled controller's delivered torques and measurement ``(q, nu)``, kept
+        as :attr:`tau_delivered`, :attr:`q_measured` (3 + n) and :attr:`V_measured` (2 + n).
         """
         nq, nn = plant.n_q, plant.n_nu
+        extras = {}
+        if seen is not None:
+            D, Y = seen
+            extras = {"tau_delivered": D, "q_measured": Y[..., :nq], "V_measured": Y[..., nq:]}
         return cls(
             t=t,
             V_c=U[..., nn : 2 * nn],
@@ -239,6 +246,7 @@ class SimResult:
             info=info,
             q_full=X[..., :nq],
             nu=X[..., nq : nq + nn],
+            **extras,
         )
 
     @property

@@ -97,8 +97,10 @@ A file with an ``[arm]`` table is a mobile manipulator (:class:`Scenario` with
                         decentralized: k1 [2], k2 [2], ky [1], k4 [10]
     [initial]         q [[0, 0, 0]] (platform pose, or a list of them: a batch),
                       V [[0, 0]] (platform v, w; the joints start at rest)
+    [sensor]          as for the platform, with 3 + n q_std (x, y, theta, joint angles) and
+                      2 + n V_std (v, w, joint rates)
     [simulation]      t_final [10.0], dt [0.002], method ["rk4"], control_period [none],
-                      output_every [1]
+                      delay [0.0] (as for the platform), output_every [1]
 
 Reference types and velocity laws come from the registries :data:`REFERENCES` and
 :data:`KINEMATIC_LAWS`, so a new one plugs in with its keys. ``torque = "none"`` runs the kinematic loop (``V = V_c`` on a
@@ -221,6 +223,7 @@ _ARM_TABLES = (
     "initial",
     "simulation",
     "payload",
+    "sensor",
 )
 _ARM_COMMON = (
     "type",
@@ -255,7 +258,7 @@ _ARM_LAW_COMMON = (
     "damping",
 )
 _ARM_LAW_KEYS = {"whole_body": ("weights",), "decentralized": ("k1", "k2", "ky", "k4")}
-_ARM_SIM_KEYS = ("t_final", "dt", "method", "control_period", "output_every")
+_ARM_SIM_KEYS = ("t_final", "dt", "method", "control_period", "output_every", "delay")
 
 #: Marks a key without a default: the file must give it.
 REQUIRED = object()
@@ -903,22 +906,8 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
             f"[simulation] control_period is required with kinematic = {show(law_name)} (the "
             "law is sampled: e.g. control_period = dt, or its model_dt)"
         )
-    if sr.has("delay"):
-        sim["delay"] = sr.number("delay")
-        try:
-            check_delay(sim["delay"], sim["dt"])
-        except ValueError as exc:
-            sr.fail(f"[simulation] {exc}")
-    if "sensor" in data:
-        nr = TableReader(source, "sensor", data["sensor"], _SENSOR_KEYS)
-        if torque == "none" and nr.has("V_std"):
-            nr.fail("[sensor] V_std applies only with a torque loop: with torque = 'none', V = V_c")
-        sim["sensor"] = nr.build(
-            Sensor,
-            q_std=nr.vector("q_std", (0.0, 0.0, 0.0), 3),
-            V_std=nr.vector("V_std", (0.0, 0.0), 2),
-            seed=nr.seed("seed"),
-        )
+    _sampling(source, data, sr, sim, 3, 2, None if torque != "none" else (
+        "[sensor] V_std applies only with a torque loop: with torque = 'none', V = V_c"))  # fmt: skip
     if ("sensor" in sim or sim.get("delay", 0.0) > 0) and sim["method"] != "rk4":
         what = "[sensor]" if "sensor" in sim else "delay"
         sr.fail(
@@ -934,6 +923,35 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
     except ValueError as exc:
         sr.fail(f"[simulation] {exc}")
     return Scenario(plant, controller, reference, q0, V0, sim, source, data, obstacles)
+
+
+def _sampling(
+    source: str,
+    data: dict[str, Any],
+    sr: TableReader,
+    sim: dict[str, Any],
+    n_q: int,
+    n_v: int,
+    no_v_std: str | None,
+) -> None:
+    """``[simulation] delay`` and the ``[sensor]`` table into ``sim`` (``n_q`` position and
+    ``n_v`` velocity stds; ``no_v_std``: the message refusing ``V_std``, when it does not apply)."""
+    if sr.has("delay"):
+        sim["delay"] = sr.number("delay")
+        try:
+            check_delay(sim["delay"], sim["dt"])
+        except ValueError as exc:
+            sr.fail(f"[simulation] {exc}")
+    if "sensor" in data:
+        nr = TableReader(source, "sensor", data["sensor"], _SENSOR_KEYS)
+        if no_v_std is not None and nr.has("V_std"):
+            nr.fail(no_v_std)
+        sim["sensor"] = nr.build(
+            Sensor,
+            q_std=nr.vector("q_std", (0.0,) * n_q, n_q),
+            V_std=nr.vector("V_std", (0.0,) * n_v, n_v),
+            seed=nr.seed("seed"),
+        )
 
 
 def _obstacles(source: str, tables: Any) -> np.ndarray:
@@ -1131,6 +1149,7 @@ def _parse_manipulator(data: dict[str, Any], source: str) -> Scenario:
     }
     if sr.has("control_period"):
         sim["control_period"] = sr.number("control_period")
+    _sampling(source, data, sr, sim, plant.n_q, plant.n_nu, None)
     if sim["output_every"] < 1:
         sr.fail(f"[simulation] output_every = {show(sim['output_every'])}: must be >= 1")
     try:

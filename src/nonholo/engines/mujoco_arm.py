@@ -96,6 +96,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
+#: Floor on a payload body's principal moments (kg m^2): MuJoCo needs them positive.
+PAYLOAD_MIN_INERTIA = 1e-12
+
+
 def _f(x: float) -> str:
     return repr(float(x))  # shortest text that reads back as the same double
 
@@ -157,6 +161,23 @@ def _arm_bodies(mm: MobileManipulator) -> str:
         f'{indent}<site name="ee" pos="{_vec(arm.tool_p)}" size="{_f(1.3 * radius)}" '
         'rgba="0.84 0.15 0.16 1"/>'
     )
+    payload = mm.payload
+    if payload is not None and payload.mass > 0:
+        # the load in the last link's frame, as manipulator.arm.carrying adds it to that link
+        # (its own body, welded there: the engine sums it into the link as the model does)
+        com = arm.tool_p if payload.com is None else payload.com
+        # MuJoCo refuses a body without positive principal moments (a point mass): each gets
+        # at least PAYLOAD_MIN_INERTIA, 1e-10 of a 1 kg load's inertia at a 0.1 m radius
+        P = payload.inertia + PAYLOAD_MIN_INERTIA * np.eye(3)
+        full = (P[0, 0], P[1, 1], P[2, 2], P[0, 1], P[0, 2], P[1, 2])
+        lines += [
+            f'{indent}<body name="payload" pos="0 0 0">',
+            f'{indent}  <inertial pos="{_vec(com)}" mass="{_f(payload.mass)}" '
+            f'fullinertia="{_vec(full)}"/>',
+            f'{indent}  <geom name="payload" type="sphere" size="{_f(1.6 * radius)}" '
+            f'pos="{_vec(com)}" rgba="0.85 0.6 0.1 1" contype="0" conaffinity="0" mass="0"/>',
+            f"{indent}</body>",
+        ]
     for i in range(n, -1, -1):
         lines.append("  " * i + "</body>")
     return "\n".join("      " + line for line in lines)
@@ -450,25 +471,36 @@ class MujocoManipulator(MujocoPlatform):
 
     @cached_property
     def _rest(self) -> tuple[float, np.ndarray]:
-        """Height and attitude of the chassis at rest, the arm held at zero joint angles.
+        """Height and attitude of the chassis at rest, the arm held at zero joint angles."""
+        return self.rest_at(np.zeros(self.manipulator.n_joints))
+
+    def rest_at(self, joints: Any) -> tuple[float, np.ndarray]:
+        """Height and attitude of the chassis at rest, the arm held at ``joints``.
 
         As :attr:`MujocoPlatform._rest` (1 s from zero penetration without torques), with the
-        arm's joints held at 0 (reset every step) so that a spatial arm does not swing down
-        while the contacts settle.
+        arm's joints held (reset every step) so that a spatial arm does not swing down while
+        the contacts settle. The attitude depends on the arm's pose: its weight (and a
+        payload's) loads the casters and wheels differently as it reaches out, so a run
+        starts from the rest of its own initial joint angles.
         """
         import mujoco
 
+        key = tuple(float(a) for a in np.asarray(joints, dtype=float).ravel())
+        cache = self.__dict__.setdefault("_rests", {})
+        if key in cache:
+            return cache[key]
         m, data = self.mj_model, mujoco.MjData(self.mj_model)
         ids = self.arm_ids
         data.qpos[2] = float(self.params.wheel_radius)
         for _ in range(max(1, round(1.0 / self.timestep))):
             mujoco.mj_step(m, data)
-            data.qpos[ids["qpos"]] = 0.0
+            data.qpos[ids["qpos"]] = key
             data.qvel[ids["dof"]] = 0.0
         quat = data.qpos[3:7].copy()
         quat[3] = 0.0  # keep pitch and roll, drop any yaw drift
         quat /= np.linalg.norm(quat)
-        return float(data.qpos[2]), quat
+        cache[key] = (float(data.qpos[2]), quat)
+        return cache[key]
 
     def initial_manipulator_data(self, q0: Any, V0: Any = None) -> Any:
         """A ``mujoco.MjData`` at rest on the floor at ``q0 = (x, y, theta, q_arm)``, moving
@@ -484,7 +516,7 @@ class MujocoManipulator(MujocoPlatform):
                 f"q0 has shape {q0.shape}, V0 has shape {V0.shape}: the MuJoCo plant simulates "
                 f"one robot, ({mm.n_q},) and ({mm.n_nu},)"
             )
-        data = self.initial_data(q0[:3], V0[:2])
+        data = self.initial_data(q0[:3], V0[:2], rest=self.rest_at(q0[3:]))
         ids = self.arm_ids
         data.qpos[ids["qpos"]] = q0[3:]
         data.qvel[ids["dof"]] = V0[2:]
