@@ -15,6 +15,7 @@ from nonholo.controllers.linear import (
     lqr_gain,
 )
 from nonholo.controllers.mppi import MPPI
+from nonholo.controllers.mppi_torque import MPPITorque
 from nonholo.controllers.neural import NeuralCompensator
 from nonholo.controllers.open_loop import ConstantTorque, ConstantVelocity
 from nonholo.controllers.path_following import PathFollowing
@@ -27,6 +28,7 @@ from nonholo.controllers.velocity_gain import VelocityGain
 
 __all__ = [
     "MPPI",
+    "MPPITorque",
     "AdaptiveBackstepping",
     "Backstepping",
     "ConstantTorque",

@@ -251,21 +251,16 @@ class MPPI(KinematicController):
         """
         q = np.asarray(q, dtype=float)
         flat = q.reshape(-1, 3)
-        n = flat.shape[0]
-        mem = self._memory
-        c = _cycle_index(t, self.model_dt)
-        if mem.get("n") != n or c < mem["next"] - 1:  # a new run
-            mem.update(n=n, next=0, u=np.zeros((n, self.horizon, 2)), cmd=np.zeros((n, 2)))
-        if c >= mem["next"]:
-            shift = c - mem["next"] + 1 if mem["next"] > 0 else 0
-            prm = self.parameters(n, com_offset)
-            for i in range(n):
-                u = _shifted(mem["u"][i], shift)
-                mem["u"][i], mem["cmd"][i] = mppi_cycle_numpy(
-                    flat[i], t, c, u, mem["cmd"][i], self.reference_table, self.obstacles, prm[i]
-                )
-            mem["next"] = c + 1
-        return mem["cmd"].reshape(*q.shape[:-1], 2).copy()
+        prm: list[np.ndarray] = []
+
+        def cycle(i: int, c: int, u: np.ndarray, cmd: np.ndarray) -> tuple[Any, Any]:
+            if not prm:
+                prm.append(self.parameters(flat.shape[0], com_offset))
+            tab, obs = self.reference_table, self.obstacles
+            return mppi_cycle_numpy(flat[i], t, c, u, cmd, tab, obs, prm[0][i])
+
+        cmd = held_cycle(self._memory, t, flat.shape[0], self.horizon, self.model_dt, cycle)
+        return cmd.reshape(*q.shape[:-1], 2).copy()
 
     def command_rate(
         self,
@@ -369,6 +364,32 @@ def _cycle_index(t: float, model_dt: float) -> int:
     return math.floor(t / model_dt + 1e-9)
 
 
+def held_cycle(
+    mem: dict[str, Any],
+    t: float,
+    n: int,
+    horizon: int,
+    model_dt: float,
+    cycle: Callable[[int, int, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]],
+) -> np.ndarray:
+    """The held law's memory in the numpy form: runs ``cycle`` per robot when one is due.
+
+    ``mem`` holds, per run of n robots, the sequences ``u`` (n, H, 2), the commands (n, 2)
+    and the next cycle's index; it is reset when time goes back (a new run). ``cycle(i, c,
+    u, cmd)`` is robot i's cycle c from its shifted warm start; returns the commands (n, 2).
+    """
+    c = _cycle_index(t, model_dt)
+    if mem.get("n") != n or c < mem["next"] - 1:  # a new run
+        mem.update(n=n, next=0, u=np.zeros((n, horizon, 2)), cmd=np.zeros((n, 2)))
+    if c >= mem["next"]:
+        shift = c - mem["next"] + 1 if mem["next"] > 0 else 0
+        for i in range(n):
+            u = _shifted(mem["u"][i], shift)
+            mem["u"][i], mem["cmd"][i] = cycle(i, c, u, mem["cmd"][i])
+        mem["next"] = c + 1
+    return mem["cmd"]
+
+
 def _shifted(u: np.ndarray, shift: int) -> np.ndarray:
     """The warm start: ``u`` advanced by ``shift`` steps, the last entry repeated."""
     if shift <= 0:
@@ -449,11 +470,7 @@ def mppi_cycle_numpy(
     g = {k: prm[i] for k, i in _IDX.items()}
     K, H, dt = int(g["samples"]), int(g["horizon"]), g["model_dt"]
     sv, sw, d = g["sv"], g["sw"], g["com_offset"]
-    key = stream_key(int(g["seed"]), cycle)
-    with np.errstate(over="ignore"):
-        key_w = int(np.uint64(key) ^ _W_KEY)
-    ev = normals_numpy(key, K * H).reshape(H, K)
-    ew = normals_numpy(key_w, K * H).reshape(H, K)
+    ev, ew = cycle_noise_numpy(int(g["seed"]), cycle, K, H)
     X, Y, TH = np.full(K, q[0]), np.full(K, q[1]), np.full(K, q[2])
     Vp, Wp = np.full(K, cmd[0]), np.full(K, cmd[1])
     J = np.zeros(K)
@@ -474,26 +491,73 @@ def mppi_cycle_numpy(
         X = X + (v * c - d * w * sn) * dt  # Eq. (6), Euler
         Y = Y + (v * sn + d * w * c) * dt
         TH = TH + w * dt
-        ex, ey = X - rx, Y - ry
-        Jh = g["track_weight"] * (ex * ex + ey * ey)
-        Jh = Jh + g["heading_weight"] * (1.0 - np.cos(TH - rth))
-        Jh = Jh + g["twirl_weight"] * w * w
-        Jh = Jh + g["smooth_weight"] * ((v - Vp) ** 2 + (w - Wp) ** 2)
-        Jh = Jh + g["gamma"] * (uv * a / sv + uw * b / sw)
-        for ox, oy, orad in obstacles:
-            dx, dy = X - ox, Y - oy
-            r = orad + g["obstacle_margin"]
-            r2 = r + g["obstacle_influence"]
-            d2 = dx * dx + dy * dy
-            band = g["obstacle_weight"] * (r2 - np.sqrt(d2))
-            Jh = Jh + np.where(d2 < r * r, g["collision_cost"], np.where(d2 < r2 * r2, band, 0.0))
-        J = J + Jh
+        J = J + step_cost_numpy(g, X, Y, TH, w, (rx, ry, rth), (v, w), (Vp, Wp), (uv, uw), (a, b))
+        J = J + obstacle_cost_numpy(g, X, Y, obstacles)
         Vp, Wp = v, w
+    return softmin_update_numpy(u, J, ev, ew, g)
+
+
+def cycle_noise_numpy(seed: int, cycle: int, K: int, H: int) -> tuple[np.ndarray, np.ndarray]:
+    """The cycle's two (H, K) standard-normal arrays (first and second control), step 2."""
+    key = stream_key(seed, cycle)
+    with np.errstate(over="ignore"):
+        key_w = int(np.uint64(key) ^ _W_KEY)
+    return normals_numpy(key, K * H).reshape(H, K), normals_numpy(key_w, K * H).reshape(H, K)
+
+
+def step_cost_numpy(
+    g: dict[str, float],
+    X: np.ndarray,
+    Y: np.ndarray,
+    TH: np.ndarray,
+    w: np.ndarray,
+    ref: tuple[float, float, float],
+    ctrl: tuple[np.ndarray, np.ndarray],
+    prev: tuple[np.ndarray, np.ndarray],
+    mean: tuple[float, float],
+    eps: tuple[np.ndarray, np.ndarray],
+) -> np.ndarray:
+    """One step's cost of every sample but the obstacles' (module docstring, step 4).
+
+    Tracking and heading of the pose ``(X, Y, TH)`` against ``ref`` (tracked point and
+    heading), twirl of the yaw rate ``w``, smoothness of the controls ``ctrl`` against
+    ``prev`` and the control cost of the mean ``mean`` and the normalised perturbations
+    ``eps`` (the controls are ``(v, w)`` at the kinematic level, the wheel torques at the
+    torque level; ``sv, sw`` of ``g`` are their standard deviations).
+    """
+    rx, ry, rth = ref
+    ex, ey = X - rx, Y - ry
+    Jh = g["track_weight"] * (ex * ex + ey * ey)
+    Jh = Jh + g["heading_weight"] * (1.0 - np.cos(TH - rth))
+    Jh = Jh + g["twirl_weight"] * w * w
+    Jh = Jh + g["smooth_weight"] * ((ctrl[0] - prev[0]) ** 2 + (ctrl[1] - prev[1]) ** 2)
+    return Jh + g["gamma"] * (mean[0] * eps[0] / g["sv"] + mean[1] * eps[1] / g["sw"])
+
+
+def obstacle_cost_numpy(
+    g: dict[str, float], X: np.ndarray, Y: np.ndarray, obstacles: np.ndarray
+) -> np.ndarray:
+    """Every sample's obstacle cost at one step (module docstring, step 4)."""
+    J = np.zeros(np.shape(X))
+    for ox, oy, orad in obstacles:
+        dx, dy = X - ox, Y - oy
+        r = orad + g["obstacle_margin"]
+        r2 = r + g["obstacle_influence"]
+        d2 = dx * dx + dy * dy
+        band = g["obstacle_weight"] * (r2 - np.sqrt(d2))
+        J = J + np.where(d2 < r * r, g["collision_cost"], np.where(d2 < r2 * r2, band, 0.0))
+    return J
+
+
+def softmin_update_numpy(
+    u: np.ndarray, J: np.ndarray, ev: np.ndarray, ew: np.ndarray, g: dict[str, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Step 5: ``(u + sum_k w_k eps_k, the new u[0])`` for the costs ``J`` (K,)."""
     wk = np.exp(-(J - np.min(J)) / g["temperature"])
     wsum = np.sum(wk)
     u = u.copy()
-    u[:, 0] += sv * (ev @ wk) / wsum
-    u[:, 1] += sw * (ew @ wk) / wsum
+    u[:, 0] += g["sv"] * (ev @ wk) / wsum
+    u[:, 1] += g["sw"] * (ew @ wk) / wsum
     return u, u[0].copy()
 
 
@@ -578,6 +642,81 @@ def fill_normals(out, key):
         out[n - 1] = 0.0
 
 
+@kernel
+def cycle_noise(seed, cycle, K, H):
+    """The compiled twin of :func:`cycle_noise_numpy`, flat (H K) arrays (step 2)."""
+    key = mix(np.uint64(int(seed)))
+    key = mix(key + np.uint64(cycle))
+    ev = np.empty(K * H)
+    ew = np.empty(K * H)
+    fill_normals(ev, key)
+    fill_normals(ew, key ^ _W_KEY)
+    return ev, ew
+
+
+@kernel
+def reference_point(ref_tab, s, d):
+    """:func:`_reference_at` compiled: the tracked point and the heading's cos and sin."""
+    n_tab = ref_tab.shape[0]
+    jr = min(int(np.floor(s)), n_tab - 2)
+    f = min(s - jr, 1.0)
+    rx = ref_tab[jr, 0] + f * (ref_tab[jr + 1, 0] - ref_tab[jr, 0])
+    ry = ref_tab[jr, 1] + f * (ref_tab[jr + 1, 1] - ref_tab[jr, 1])
+    rth = ref_tab[jr, 2] + f * (ref_tab[jr + 1, 2] - ref_tab[jr, 2])
+    crt, srt = sincos(rth)
+    return rx + d * crt, ry + d * srt, crt, srt
+
+
+@kernel
+def step_cost(prm, x, y, c, sn, w, rx, ry, crt, srt, c1, c2, p1, p2, m1, m2, a1, a2):
+    """:func:`step_cost_numpy` of one sample (pose cos/sin ``c, sn``; reference cos/sin)."""
+    ex, ey = x - rx, y - ry
+    Jh = prm[11] * (ex * ex + ey * ey)
+    Jh = Jh + prm[12] * (1.0 - (c * crt + sn * srt))
+    Jh = Jh + prm[13] * w * w
+    Jh = Jh + prm[14] * ((c1 - p1) ** 2 + (c2 - p2) ** 2)
+    return Jh + prm[15] * (m1 * a1 / prm[4] + m2 * a2 / prm[5])
+
+
+@kernel
+def add_obstacle_costs(J, X, Y, obs, prm):
+    """:func:`obstacle_cost_numpy` added to ``J``: one pass over the samples per obstacle."""
+    K = J.size
+    margin, influence, ow, coll = prm[16], prm[17], prm[18], prm[19]
+    for o in range(obs.shape[0]):
+        ox, oy = obs[o, 0], obs[o, 1]
+        r = obs[o, 2] + margin
+        r2 = r + influence
+        for k in range(K):
+            dx, dy = X[k] - ox, Y[k] - oy
+            d2 = dx * dx + dy * dy
+            band = ow * (r2 - np.sqrt(d2))
+            J[k] = J[k] + (coll if d2 < r * r else (band if d2 < r2 * r2 else 0.0))
+
+
+@kernel
+def softmin_update(u, J, ev, ew, prm):
+    """:func:`softmin_update_numpy` in place: ``u`` (H, 2) updated, ``J`` becomes the weights."""
+    K = J.size
+    H = u.shape[0]
+    lam, sv, sw = prm[3], prm[4], prm[5]
+    jmin = J[0]
+    for k in range(K):
+        jmin = min(jmin, J[k])
+    wsum = 0.0
+    for k in range(K):
+        J[k] = np.exp(-(J[k] - jmin) / lam)
+        wsum += J[k]
+    for h in range(H):
+        dv = 0.0
+        dw = 0.0
+        for k in range(K):
+            dv += J[k] * ev[h * K + k]
+            dw += J[k] * ew[h * K + k]
+        u[h, 0] += sv * dv / wsum
+        u[h, 1] += sw * dw / wsum
+
+
 @kernel(inline="never")
 def mppi_cycle(q, t, cycle, u, cmd, ref_tab, obs, prm):
     """The compiled twin of :func:`mppi_cycle_numpy`: updates ``u`` (H, 2) and ``cmd`` (2,).
@@ -586,17 +725,10 @@ def mppi_cycle(q, t, cycle, u, cmd, ref_tab, obs, prm):
     obstacles are one pass each).
     """
     K, H, dt = int(prm[0]), int(prm[1]), prm[2]
-    lam, sv, sw = prm[3], prm[4], prm[5]
+    sv, sw = prm[4], prm[5]
     v_min, v_max, w_max, a_lim, al_lim = prm[6], prm[7], prm[8], prm[9] * dt, prm[10] * dt
-    wp, wth, ww, wsm, gam = prm[11], prm[12], prm[13], prm[14], prm[15]
-    margin, influence, ow, coll = prm[16], prm[17], prm[18], prm[19]
     d = prm[21]
-    key = mix(np.uint64(int(prm[20])))
-    key = mix(key + np.uint64(cycle))
-    ev = np.empty(K * H)
-    ew = np.empty(K * H)
-    fill_normals(ev, key)
-    fill_normals(ew, key ^ _W_KEY)
+    ev, ew = cycle_noise(prm[20], cycle, K, H)
     X = np.full(K, q[0])
     Y = np.full(K, q[1])
     TH = np.full(K, q[2])
@@ -610,17 +742,8 @@ def mppi_cycle(q, t, cycle, u, cmd, ref_tab, obs, prm):
     J = np.zeros(K)
     isv, isw = 1.0 / sv, 1.0 / sw
     s0 = t / dt
-    n_tab = ref_tab.shape[0]
     for h in range(H):
-        s = s0 + h + 1
-        jr = min(int(np.floor(s)), n_tab - 2)
-        f = min(s - jr, 1.0)
-        rx = ref_tab[jr, 0] + f * (ref_tab[jr + 1, 0] - ref_tab[jr, 0])
-        ry = ref_tab[jr, 1] + f * (ref_tab[jr + 1, 1] - ref_tab[jr, 1])
-        rth = ref_tab[jr, 2] + f * (ref_tab[jr + 1, 2] - ref_tab[jr, 2])
-        crt, srt = sincos(rth)
-        rx = rx + d * crt
-        ry = ry + d * srt
+        rx, ry, crt, srt = reference_point(ref_tab, s0 + h + 1, d)
         uv, uw = u[h, 0], u[h, 1]
         a = ev[h * K : (h + 1) * K]
         b = ew[h * K : (h + 1) * K]
@@ -643,40 +766,63 @@ def mppi_cycle(q, t, cycle, u, cmd, ref_tab, obs, prm):
             th = TH[k] + w * dt
             c, sn = sincos(th)
             X[k], Y[k], TH[k], C[k], S[k] = x, y, th, c, sn
-            ex, ey = x - rx, y - ry
-            Jh = wp * (ex * ex + ey * ey)
-            Jh = Jh + wth * (1.0 - (c * crt + sn * srt))
-            Jh = Jh + ww * w * w
-            Jh = Jh + wsm * ((v - Vp[k]) ** 2 + (w - Wp[k]) ** 2)
-            Jh = Jh + gam * (uv * ak * isv + uw * bk * isw)
-            J[k] = J[k] + Jh
+            J[k] = J[k] + step_cost(
+                prm, x, y, c, sn, w, rx, ry, crt, srt, v, w, Vp[k], Wp[k], uv, uw, ak, bk
+            )
             Vp[k], Wp[k] = v, w
-        for o in range(obs.shape[0]):
-            ox, oy = obs[o, 0], obs[o, 1]
-            r = obs[o, 2] + margin
-            r2 = r + influence
-            for k in range(K):
-                dx, dy = X[k] - ox, Y[k] - oy
-                d2 = dx * dx + dy * dy
-                band = ow * (r2 - np.sqrt(d2))
-                J[k] = J[k] + (coll if d2 < r * r else (band if d2 < r2 * r2 else 0.0))
-    jmin = J[0]
-    for k in range(K):
-        jmin = min(jmin, J[k])
-    wsum = 0.0
-    for k in range(K):
-        J[k] = np.exp(-(J[k] - jmin) / lam)
-        wsum += J[k]
-    for h in range(H):
-        dv = 0.0
-        dw = 0.0
-        for k in range(K):
-            dv += J[k] * ev[h * K + k]
-            dw += J[k] * ew[h * K + k]
-        u[h, 0] += sv * dv / wsum
-        u[h, 1] += sw * dw / wsum
+        add_obstacle_costs(J, X, Y, obs, prm)
+    softmin_update(u, J, ev, ew, prm)
     cmd[0] = u[0, 0]
     cmd[1] = u[0, 1]
+
+
+@kernel
+def cycle_due(W, j, mem, H, c):
+    """Whether a held law's cycle ``c`` runs now (its memory rows: ``_command``'s).
+
+    Clears the memory when time went back (a new run).
+    """
+    nxt = int(W[mem, j])
+    if c < nxt - 1:  # time went back: a new run (the table is zero at the start of one)
+        nxt = 0
+        for a in range(3 + 2 * H):
+            W[mem + a, j] = 0.0
+    return c >= nxt
+
+
+@kernel
+def load_warm_start(W, j, mem, H, c):
+    """``(u, cmd)`` of the memory rows: the sequence shifted to cycle ``c``, the command."""
+    nxt = int(W[mem, j])
+    shift = c - nxt + 1 if nxt > 0 else 0
+    u = np.empty((H, 2))
+    for h in range(H):
+        src = min(h + shift, H - 1)
+        u[h, 0] = W[mem + 3 + 2 * src, j]
+        u[h, 1] = W[mem + 4 + 2 * src, j]
+    cmd = np.empty(2)
+    cmd[0], cmd[1] = W[mem + 1, j], W[mem + 2, j]
+    return u, cmd
+
+
+@kernel
+def store_cycle(W, j, mem, u, cmd, c):
+    """Write a cycle's sequence, command and the next cycle's index into the memory rows."""
+    H = u.shape[0]
+    for h in range(H):
+        W[mem + 3 + 2 * h, j] = u[h, 0]
+        W[mem + 4 + 2 * h, j] = u[h, 1]
+    W[mem + 1, j], W[mem + 2, j] = cmd[0], cmd[1]
+    W[mem, j] = c + 1.0
+
+
+@kernel
+def packed_row(W, j, p, n):
+    """Robot j's n packed parameters from row ``p`` on, as an array."""
+    prm = np.empty(n)
+    for a in range(n):
+        prm[a] = W[p + a, j]
+    return prm
 
 
 @kernel
@@ -687,34 +833,14 @@ def _command(W, j, q, p, mem, out, t, tab, obs):
     ``mem + 3 ...`` the sequence (H x 2).
     """
     H = int(W[p + 1, j])
-    dt = W[p + 2, j]
-    c = int(np.floor(t / dt + 1e-9))
-    nxt = int(W[mem, j])
-    if c < nxt - 1:  # time went back: a new run (the table is zero at the start of one)
-        nxt = 0
-        for a in range(3 + 2 * H):
-            W[mem + a, j] = 0.0
-    if c >= nxt:
-        shift = c - nxt + 1 if nxt > 0 else 0
-        u = np.empty((H, 2))
-        for h in range(H):
-            src = min(h + shift, H - 1)
-            u[h, 0] = W[mem + 3 + 2 * src, j]
-            u[h, 1] = W[mem + 4 + 2 * src, j]
+    c = int(np.floor(t / W[p + 2, j] + 1e-9))
+    if cycle_due(W, j, mem, H, c):
+        u, cmd = load_warm_start(W, j, mem, H, c)
         qq = np.empty(3)
         for a in range(3):
             qq[a] = W[q + a, j]
-        cmd = np.empty(2)
-        cmd[0], cmd[1] = W[mem + 1, j], W[mem + 2, j]
-        prm = np.empty(NP)
-        for a in range(NP):
-            prm[a] = W[p + a, j]
-        mppi_cycle(qq, t, c, u, cmd, tab, obs, prm)
-        for h in range(H):
-            W[mem + 3 + 2 * h, j] = u[h, 0]
-            W[mem + 4 + 2 * h, j] = u[h, 1]
-        W[mem + 1, j], W[mem + 2, j] = cmd[0], cmd[1]
-        W[mem, j] = c + 1.0
+        mppi_cycle(qq, t, c, u, cmd, tab, obs, packed_row(W, j, p, NP))
+        store_cycle(W, j, mem, u, cmd, c)
     W[out, j] = W[mem + 1, j]
     W[out + 1, j] = W[mem + 2, j]
 
