@@ -200,6 +200,7 @@ CONTROLLERS: dict[str, Builder] = {
     "io_linearisation": velocity_law_builder("io_linearisation"),
     "pure_pursuit": velocity_law_builder("pure_pursuit"),
     "mppi": velocity_law_builder("mppi"),
+    "mppi_torque": torque_law_builder("mppi_torque"),
 }
 
 #: Metric key -> (column label, unit).

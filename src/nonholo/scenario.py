@@ -35,7 +35,10 @@ Tables and keys (every key optional unless marked; defaults in brackets)::
                            inertia_bounds [[0.5, 2] x the model's value], friction_bounds
                            [[0, max(2 f, 1)]], coulomb_bounds [[0, max(2 c, 1)]], margin [0.1];
                            neural: k4 [10.0], learning_rate [50.0], kappa [0.01], kz [0.0],
-                           weight_bound [100.0], input_scale [[3, 3, 5, 5]], n_grid [3]
+                           weight_bound [100.0], input_scale [[3, 3, 5, 5]], n_grid [3];
+                           mppi_torque (with kinematic = "mppi": torque-level MPPI):
+                           torque_std [[1, 1]], effort_weight [0], speed_weight [10],
+                           torque_limit [inf], speed_limit [inf]
     [controller.model]   the controller's own platform values (parameter mismatch): any
                          [platform] key; missing keys take the plant's value
     [disturbance]        optional wheel-torque disturbance at the plant (torque loop only):
@@ -88,6 +91,7 @@ from nonholo.controllers.base import KinematicController, TorqueController
 from nonholo.controllers.io_linearisation import IOLinearisation
 from nonholo.controllers.linear import LQRTracking
 from nonholo.controllers.mppi import MPPI, check_obstacles
+from nonholo.controllers.mppi_torque import MPPITorque
 from nonholo.controllers.neural import NeuralCompensator
 from nonholo.controllers.path_following import PathFollowing
 from nonholo.controllers.polar import PolarPosture
@@ -393,6 +397,17 @@ TORQUE_LAWS: dict[str, Entry] = {
             "eta": Key("number", 1.0),
             "boundary_layer": Key("number", 0.05),
             **_ROBUST_KEYS,
+        },
+    ),
+    # MPPI on wheel torques, rolling out the controller's model (controllers/mppi_torque.py)
+    "mppi_torque": Entry(
+        MPPITorque,
+        {
+            "torque_std": Key("vector", (1.0, 1.0), 2),
+            "effort_weight": Key("number", 0.0),
+            "speed_weight": Key("number", 10.0),
+            "torque_limit": Key("number", math.inf),
+            "speed_limit": Key("number", math.inf),
         },
     ),
 }
