@@ -28,7 +28,6 @@ from nonholo.controllers.velocity_gain import VelocityGain
 
 __all__ = [
     "MPPI",
-    "MPPITorque",
     "AdaptiveBackstepping",
     "Backstepping",
     "ConstantTorque",
@@ -39,6 +38,7 @@ __all__ = [
     "IOLinearisation",
     "KinematicController",
     "LQRTracking",
+    "MPPITorque",
     "NeuralCompensator",
     "PathFollowing",
     "PolarPosture",
