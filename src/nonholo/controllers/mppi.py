@@ -717,6 +717,21 @@ def softmin_update(u, J, ev, ew, prm):
         u[h, 1] += sw * dw / wsum
 
 
+@kernel
+def start_samples(q, cmd, K):
+    """K samples at the pose ``q``: ``X, Y, TH``, its cos and sin, the previous controls
+    (``cmd``, the one being applied) and zero costs."""
+    X = np.full(K, q[0])
+    Y = np.full(K, q[1])
+    TH = np.full(K, q[2])
+    C = np.empty(K)
+    S = np.empty(K)
+    cth, sth = sincos(q[2])
+    C[:] = cth
+    S[:] = sth
+    return X, Y, TH, C, S, np.full(K, cmd[0]), np.full(K, cmd[1]), np.zeros(K)
+
+
 @kernel(inline="never")
 def mppi_cycle(q, t, cycle, u, cmd, ref_tab, obs, prm):
     """The compiled twin of :func:`mppi_cycle_numpy`: updates ``u`` (H, 2) and ``cmd`` (2,).
@@ -729,17 +744,7 @@ def mppi_cycle(q, t, cycle, u, cmd, ref_tab, obs, prm):
     v_min, v_max, w_max, a_lim, al_lim = prm[6], prm[7], prm[8], prm[9] * dt, prm[10] * dt
     d = prm[21]
     ev, ew = cycle_noise(prm[20], cycle, K, H)
-    X = np.full(K, q[0])
-    Y = np.full(K, q[1])
-    TH = np.full(K, q[2])
-    C = np.empty(K)
-    S = np.empty(K)
-    cth, sth = sincos(q[2])
-    C[:] = cth
-    S[:] = sth
-    Vp = np.full(K, cmd[0])
-    Wp = np.full(K, cmd[1])
-    J = np.zeros(K)
+    X, Y, TH, C, S, Vp, Wp, J = start_samples(q, cmd, K)
     isv, isw = 1.0 / sv, 1.0 / sw
     s0 = t / dt
     for h in range(H):

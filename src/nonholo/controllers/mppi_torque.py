@@ -80,6 +80,7 @@ from nonholo.controllers.mppi import (
     reference_point,
     softmin_update,
     softmin_update_numpy,
+    start_samples,
     step_cost,
     step_cost_numpy,
     store_cycle,
@@ -368,19 +369,9 @@ def mppi_torque_cycle(q, V, t, cycle, u, cmd, ref_tab, obs, prm, cf):
     w_tau, w_v, ts, w0 = prm[_E_EFFORT], prm[_E_SPEED], prm[_E_TS], prm[_E_W0]
     ir, rr = cf[_C_INV_RHO], cf[_C_R_RHO]
     ev, ew = cycle_noise(prm[20], cycle, K, H)
-    X = np.full(K, q[0])
-    Y = np.full(K, q[1])
-    TH = np.full(K, q[2])
-    C = np.empty(K)
-    S = np.empty(K)
-    cth, sth = sincos(q[2])
-    C[:] = cth
-    S[:] = sth
+    X, Y, TH, C, S, P1, P2, J = start_samples(q, cmd, K)
     Vs = np.full(K, V[0])
     Ws = np.full(K, V[1])
-    P1 = np.full(K, cmd[0])
-    P2 = np.full(K, cmd[1])
-    J = np.zeros(K)
     i1, i2 = 1.0 / s1, 1.0 / s2
     s0 = t / dt
     for h in range(H):
