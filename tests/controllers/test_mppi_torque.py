@@ -49,7 +49,7 @@ def test_rollout_rate_is_the_platform_forward_dynamics(model: str) -> None:
     plant.pack(b)  # type: ignore[arg-type]
     cf = np.array(b.rows)
     for V, tau in zip(rng.uniform(-2, 2, (20, 2)), rng.uniform(-3, 3, (20, 2)), strict=True):
-        got = MT.reduced_rate(V[0], V[1], tau[0], tau[1], cf)
+        got = MT.reduced_rate(V[0], V[1], tau[0], tau[1], MT.model_coefficients(cf))
         np.testing.assert_allclose(
             got, plant.forward_dynamics(None, V, tau), rtol=1e-13, atol=1e-13
         )

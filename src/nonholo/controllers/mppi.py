@@ -668,14 +668,27 @@ def reference_point(ref_tab, s, d):
 
 
 @kernel
-def step_cost(prm, x, y, c, sn, w, rx, ry, crt, srt, c1, c2, p1, p2, m1, m2, a1, a2):
-    """:func:`step_cost_numpy` of one sample (pose cos/sin ``c, sn``; reference cos/sin)."""
+def cost_weights(prm):
+    """The step cost's weights ``(w_p, w_theta, w_w, w_s, gamma, 1/sv, 1/sw)`` as scalars.
+
+    Taken out of the parameter array before the sample loop: read from the array inside it,
+    they would be reloaded every sample (the loop's stores may alias it) and the loop would
+    not vectorise (measured: twice the cycle time at 2 000 x 56).
+    """
+    return prm[11], prm[12], prm[13], prm[14], prm[15], 1.0 / prm[4], 1.0 / prm[5]
+
+
+@kernel
+def step_cost(wt, x, y, c, sn, w, rx, ry, crt, srt, c1, c2, p1, p2, m1, m2, a1, a2):
+    """:func:`step_cost_numpy` of one sample (pose cos/sin ``c, sn``; reference cos/sin);
+    ``wt`` from :func:`cost_weights`."""
+    wp, wth, ww, wsm, gam, i1, i2 = wt
     ex, ey = x - rx, y - ry
-    Jh = prm[11] * (ex * ex + ey * ey)
-    Jh = Jh + prm[12] * (1.0 - (c * crt + sn * srt))
-    Jh = Jh + prm[13] * w * w
-    Jh = Jh + prm[14] * ((c1 - p1) ** 2 + (c2 - p2) ** 2)
-    return Jh + prm[15] * (m1 * a1 / prm[4] + m2 * a2 / prm[5])
+    Jh = wp * (ex * ex + ey * ey)
+    Jh = Jh + wth * (1.0 - (c * crt + sn * srt))
+    Jh = Jh + ww * w * w
+    Jh = Jh + wsm * ((c1 - p1) ** 2 + (c2 - p2) ** 2)
+    return Jh + gam * (m1 * a1 * i1 + m2 * a2 * i2)
 
 
 @kernel
@@ -746,6 +759,7 @@ def mppi_cycle(q, t, cycle, u, cmd, ref_tab, obs, prm):
     ev, ew = cycle_noise(prm[20], cycle, K, H)
     X, Y, TH, C, S, Vp, Wp, J = start_samples(q, cmd, K)
     isv, isw = 1.0 / sv, 1.0 / sw
+    wt = cost_weights(prm)
     s0 = t / dt
     for h in range(H):
         rx, ry, crt, srt = reference_point(ref_tab, s0 + h + 1, d)
@@ -772,7 +786,7 @@ def mppi_cycle(q, t, cycle, u, cmd, ref_tab, obs, prm):
             c, sn = sincos(th)
             X[k], Y[k], TH[k], C[k], S[k] = x, y, th, c, sn
             J[k] = J[k] + step_cost(
-                prm, x, y, c, sn, w, rx, ry, crt, srt, v, w, Vp[k], Wp[k], uv, uw, ak, bk
+                wt, x, y, c, sn, w, rx, ry, crt, srt, v, w, Vp[k], Wp[k], uv, uw, ak, bk
             )
             Vp[k], Wp[k] = v, w
         add_obstacle_costs(J, X, Y, obs, prm)

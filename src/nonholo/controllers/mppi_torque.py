@@ -70,6 +70,7 @@ from nonholo.controllers.mppi import (
     _check,
     _reference_at,
     add_obstacle_costs,
+    cost_weights,
     cycle_due,
     cycle_noise,
     cycle_noise_numpy,
@@ -337,22 +338,35 @@ def envelope(tau, phi, ts, w0):
 
 
 @kernel
-def reduced_rate(v, w, t1, t2, cf):
-    """``Platform.forward_dynamics``, Eq. (8)-(9), of one sample from ``Platform.pack``'s rows."""
-    md = cf[_C_MD]
-    b1 = cf[_C_KF] * v
-    b2 = cf[_C_KR2] * w
-    if cf[_C_COULOMB] > 0.0:  # Platform._friction_terms
-        rho, R, cc, wc = cf[_C_RHO], cf[_C_R], cf[_C_COULOMB], cf[_C_WIDTH]
+def model_coefficients(cf):
+    """The rollout's model coefficients from ``Platform.pack``'s rows, as scalars.
+
+    Taken out of the array before the sample loop, as :func:`~nonholo.controllers.mppi.
+    cost_weights` (read inside it, they would be reloaded every sample).
+    """
+    return (
+        cf[_C_INV_RHO], cf[_C_R_RHO], cf[_C_INV_M11], cf[_C_INV_M22], cf[_C_KF], cf[_C_KR2],
+        cf[_C_MD], cf[_C_COULOMB], cf[_C_WIDTH], cf[_C_RHO], cf[_C_R],
+    )  # fmt: skip
+
+
+@kernel
+def reduced_rate(v, w, t1, t2, co):
+    """``Platform.forward_dynamics``, Eq. (8)-(9), of one sample; ``co`` from
+    :func:`model_coefficients`."""
+    ir, rr, im11, im22, kf, kr2, md, cc, wc, rho, R = co
+    b1 = kf * v
+    b2 = kr2 * w
+    if cc > 0.0:  # Platform._friction_terms
         c1 = cc * math.tanh(((v + R * w) / rho) / wc)
         c2 = cc * math.tanh(((v - R * w) / rho) / wc)
         b1 = b1 + (c1 + c2) / rho
         b2 = b2 + R * (c1 - c2) / rho
     b1 = b1 - md * w * w
     b2 = b2 + md * v * w
-    u1 = (t1 + t2) * cf[_C_INV_RHO]  # Bbar tau, Eq. (8)
-    u2 = (t1 - t2) * cf[_C_R_RHO]
-    return (u1 - b1) * cf[_C_INV_M11], (u2 - b2) * cf[_C_INV_M22]
+    u1 = (t1 + t2) * ir  # Bbar tau, Eq. (8)
+    u2 = (t1 - t2) * rr
+    return (u1 - b1) * im11, (u2 - b2) * im22
 
 
 @kernel(inline="never")
@@ -367,12 +381,14 @@ def mppi_torque_cycle(q, V, t, cycle, u, cmd, ref_tab, obs, prm, cf):
     v_min, v_max, w_max = prm[6], prm[7], prm[8]
     d = prm[21]
     w_tau, w_v, ts, w0 = prm[_E_EFFORT], prm[_E_SPEED], prm[_E_TS], prm[_E_W0]
-    ir, rr = cf[_C_INV_RHO], cf[_C_R_RHO]
+    co = model_coefficients(cf)
+    ir, rr = co[0], co[1]
     ev, ew = cycle_noise(prm[20], cycle, K, H)
     X, Y, TH, C, S, P1, P2, J = start_samples(q, cmd, K)
     Vs = np.full(K, V[0])
     Ws = np.full(K, V[1])
     i1, i2 = 1.0 / s1, 1.0 / s2
+    wt = cost_weights(prm)
     s0 = t / dt
     for h in range(H):
         rx, ry, crt, srt = reference_point(ref_tab, s0 + h + 1, d)
@@ -387,7 +403,7 @@ def mppi_torque_cycle(q, V, t, cycle, u, cmd, ref_tab, obs, prm, cf):
             bk = (t2 - u2) * i2
             a[k] = ak
             b[k] = bk
-            vd, wd = reduced_rate(v, w, t1, t2, cf)
+            vd, wd = reduced_rate(v, w, t1, t2, co)
             v = v + dt * vd  # Eq. (9), semi-implicit Euler
             w = w + dt * wd
             c, sn = C[k], S[k]
@@ -397,7 +413,7 @@ def mppi_torque_cycle(q, V, t, cycle, u, cmd, ref_tab, obs, prm, cf):
             c, sn = sincos(th)
             X[k], Y[k], TH[k], C[k], S[k], Vs[k], Ws[k] = x, y, th, c, sn, v, w
             Jh = step_cost(
-                prm, x, y, c, sn, w, rx, ry, crt, srt, t1, t2, P1[k], P2[k], u1, u2, ak, bk
+                wt, x, y, c, sn, w, rx, ry, crt, srt, t1, t2, P1[k], P2[k], u1, u2, ak, bk
             )
             ov = max(v - v_max, 0.0) ** 2 + max(v_min - v, 0.0) ** 2
             Jh = Jh + (w_tau * (t1 * t1 + t2 * t2) + w_v * (ov + max(abs(w) - w_max, 0.0) ** 2))
