@@ -15,6 +15,7 @@ from nonholo.controllers.linear import (
     lqr_gain,
 )
 from nonholo.controllers.mppi import MPPI
+from nonholo.controllers.mppi_torque import MPPITorque
 from nonholo.controllers.neural import NeuralCompensator
 from nonholo.controllers.open_loop import ConstantTorque, ConstantVelocity
 from nonholo.controllers.path_following import PathFollowing
@@ -37,6 +38,7 @@ __all__ = [
     "IOLinearisation",
     "KinematicController",
     "LQRTracking",
+    "MPPITorque",
     "NeuralCompensator",
     "PathFollowing",
     "PolarPosture",
