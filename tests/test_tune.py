@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import tomllib
 from pathlib import Path
@@ -19,6 +20,7 @@ from nonholo.tune import (
     dumps_toml,
     evaluate,
     held_out_indices,
+    reach_floor,
     run_tune,
     search,
     search_indices,
@@ -258,3 +260,17 @@ def test_cli_refuses_a_scenario_without_uncertainty(tmp_path, capsys):
     assert _cli(tmp_path, "--controller", "robust_damping", "--params", "k4", text=text) == 2
     assert "[uncertainty] table is required" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_no_law_beats_the_reach_floor_of_the_torque_limit():
+    """reach_floor: the robot's speed grows by at most a = 2 (tau_max + d_max + c) / (rho m)."""
+    sc = parse_scenario(tomllib.loads(TEXT.decode()), "reach.toml")
+    res = sc.run()
+    error = np.hypot(res.e[:, 0], res.e[:, 1])
+    floor = reach_floor(sc, res.t)
+    assert floor[0] == pytest.approx(error[0], abs=1e-12)  # at rest at t = 0 it is the error
+    assert floor[50] > 0.1  # not trivial over the first half second ...
+    assert np.all(error >= floor - 1e-12)  # ... and never beaten
+    free = dataclasses.replace(sc, plant=dataclasses.replace(sc.plant, actuator=None))
+    with pytest.raises(ValueError, match="finite torque_limit"):
+        reach_floor(free, res.t)

@@ -97,6 +97,7 @@ __all__ = [
     "held_out_indices",
     "load_tune",
     "objective",
+    "reach_floor",
     "run_tune",
     "search",
     "search_indices",
@@ -582,6 +583,58 @@ def objective(plan: TunePlan, records: dict[str, np.ndarray]) -> np.ndarray:
         np.array([statistic(row, plan.statistic, plan.alpha) for row in m])
         + plan.failure_penalty * fail
     )
+
+
+# ---------------------------------------------------------------------- the saturation floor
+def reach_floor(sc: Scenario, t: Any) -> np.ndarray:
+    r"""A lower bound on the position error of *any* law at times ``t``, from the torque limit.
+
+    With the centre of mass on the axle, the axle midpoint moves at speed :math:`|v|` and
+    Eq. (8)-(9) give :math:`m\dot v = (\tau_R + \tau_L)/\rho - \bar F_1` with
+    :math:`\bar F_1 = (2f/\rho^2) v + (c_R + c_L)/\rho`, :math:`|c_i| \le c`
+    (:meth:`~nonholo.models.Platform.reduced_friction`). The wheels receive the saturated
+    command plus the disturbance, :math:`|\tau_i| \le \tau_{max} + d_{max}`, and the viscous
+    term opposes :math:`v`, so :math:`d|v|/dt \le a = 2(\tau_{max} + d_{max} + c)/(\rho m)`:
+    in time :math:`t` the robot moves at most :math:`|v_0| t + a t^2/2` from its start
+    :math:`p_0`, and by the triangle inequality
+
+    .. math:: \|p_r(t) - p(t)\| \ge \|p_r(t) - p_0\| - |v_0| t - a t^2 / 2 .
+
+    Whatever a law commands, it cannot beat this (proved; loose, since it ignores that the
+    robot must also turn).
+
+    Parameters
+    ----------
+    sc : Scenario
+        One robot on a dynamic platform with ``com_offset = 0`` and a finite ``torque_limit``.
+    t : array_like
+        Times (s).
+
+    Returns
+    -------
+    ndarray
+        The bound (m), ``>= 0``, shaped like ``t``.
+
+    Raises
+    ------
+    ValueError
+        If the plant has no torque limit, a centre of mass off the axle, or more than one robot.
+    """
+    plant = sc.plant
+    actuator = getattr(plant, "actuator", None)
+    limit = np.inf if actuator is None else np.asarray(actuator.torque_limit, dtype=float)
+    if sc.V0 is None or not hasattr(plant, "params") or not np.all(np.isfinite(limit)):
+        raise ValueError(f"{sc.source}: reach_floor needs a platform with a finite torque_limit")
+    p = plant.params
+    if np.any(np.asarray(p.com_offset) != 0) or np.ndim(p.mass) or np.ndim(sc.q0[0]):
+        raise ValueError(f"{sc.source}: reach_floor needs one robot with com_offset = 0")
+    dist = plant.disturbance
+    d_max = 0.0 if dist is None else float(np.max(dist.bound))
+    a = 2.0 * (float(np.max(limit)) + d_max + float(p.coulomb)) / (p.wheel_radius * p.mass)
+    t = np.asarray(t, dtype=float)
+    p_r = sc.reference.sample(t).q_r[..., :2]
+    gap = np.hypot(p_r[..., 0] - sc.q0[0], p_r[..., 1] - sc.q0[1])
+    return np.maximum(gap - abs(float(sc.V0[0])) * t - 0.5 * a * t**2, 0.0)
 
 
 # ---------------------------------------------------------------------- the population

@@ -1,0 +1,271 @@
+"""Why tuning stops near 0.34 m on ``robust_circle.toml``: the saturated transient's floor.
+
+On the held-out draws of ``nonholo tune --draws 50 --held-out 100`` (samples 50..149 of seed 0;
+every step recorded, 20 s), this script computes the CVaR(90 %) and the mean of the RMS position
+error, and the share of the integral of the squared error made before 2 s, of
+
+* each robust torque law with its shipped gains and with the gains ``nonholo tune`` found
+  (``TUNED``: the 10-generation runs of docs/robustness.md),
+* an *oracle*: backstepping whose model is each draw's true plant (mass, inertia, viscous and
+  Coulomb friction), on the plant without the disturbance, under the same 2.5 N m saturation,
+  with the shipped and with the tuned kinematic gains; and the same oracle without saturation,
+* the *open-loop optimum*: for each draw, the wheel torques over the first ``--horizon`` seconds
+  that minimise the integral of the squared position error under ``|tau_i| <= 2.5`` N m (no
+  disturbance) and, relaxed, ``|tau_i| <= 3`` N m (the limit plus the disturbance bound: any
+  delivered torque of the disturbed plant), found by L-BFGS-B on piecewise-constant torques
+  (``--hold`` steps each) with the gradient of a discrete adjoint (explicit Euler at the
+  scenario's 5 ms). The error after the horizon is counted as zero, so the RMS over 20 s is
+  ``sqrt(J / 20)``. A local optimiser started from the shipped sliding-mode law's torques: it
+  shows what perfect foresight buys, it does not prove a minimum.
+* :func:`nonholo.tune.reach_floor`, the proved (loose) bound of the acceleration limit.
+
+It also checks its own dynamics: the Euler model driven by the sliding-mode law's delivered
+torques plus the disturbance reproduces that run's position error (largest difference printed).
+
+Usage::
+
+    python benchmarks/tune_floor.py --figure docs/figures/robustness/tune_floor.png
+    python benchmarks/tune_floor.py --quick      # 10 draws, 100 optimiser iterations
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+from scipy.optimize import minimize
+
+from nonholo.controllers.backstepping import Backstepping
+from nonholo.models.platform import Platform
+from nonholo.montecarlo import stack_scenarios
+from nonholo.tune import _Draws, cvar, load_tune, reach_floor, with_gains
+
+SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "robust_circle.toml"
+PARAMS = ["k1", "k2", "ky", "k4"]
+#: k1, k2, ky, k4 found by ``nonholo tune --params k1,k2,ky,k4 --generations 10 --draws 50``.
+TUNED = {
+    "sliding_mode": (2.91, 1.37, 6.54, 2.08),
+    "robust_damping": (2.65, 0.977, 5.09, 73.1),
+    "adaptive": (3.93, 1.11, 5.65, 6.83),
+}
+
+
+# ---------------------------------------------------------------------- the open-loop optimum
+@njit(cache=True)
+def _rate(x, u, m, inertia, fr, c, r, R, wc, F, J, B):  # pragma: no cover - compiled
+    """Platform rate (Eq. (5)-(9), com_offset = 0) into F, its state Jacobian J, input matrix B."""
+    th, v, w = x[2], x[3], x[4]
+    tr, tl = np.tanh((v + R * w) / (r * wc)), np.tanh((v - R * w) / (r * wc))
+    sr, sl = (1 - tr * tr) / (wc * r), (1 - tl * tl) / (wc * r)
+    kv = 2 * fr / r**2
+    b1 = kv * v + c * (tr + tl) / r  # Fbar, Platform.reduced_friction
+    b2 = kv * R**2 * w + R * c * (tr - tl) / r
+    F[0], F[1], F[2] = v * np.cos(th), v * np.sin(th), w
+    F[3] = ((u[0] + u[1]) / r - b1) / m
+    F[4] = (R * (u[0] - u[1]) / r - b2) / inertia
+    J[0, 2], J[0, 3] = -v * np.sin(th), np.cos(th)
+    J[1, 2], J[1, 3] = v * np.cos(th), np.sin(th)
+    J[2, 4] = 1.0
+    J[3, 3] = -(kv + c * (sr + sl) / r) / m
+    J[3, 4] = -(c * R * (sr - sl) / r) / m
+    J[4, 3] = -(R * c * (sr - sl) / r) / inertia
+    J[4, 4] = -(kv * R**2 + R * R * c * (sr + sl) / r) / inertia
+    B[3, 0] = B[3, 1] = 1 / (r * m)
+    B[4, 0], B[4, 1] = R / (r * inertia), -R / (r * inertia)
+
+
+@njit(cache=True)
+def _cost(U, X0, P, p_r, h, hold, sub, geom, extra, grad, err):  # pragma: no cover - compiled
+    """Per draw: J = h sum_k |p(t_k) - p_r(t_k)|^2, its gradient in U (discrete adjoint), e(t_k).
+
+    ``U`` (N, nk, 2) is held ``hold`` output steps of ``h``; explicit Euler in ``sub``
+    substeps of each; ``extra`` (N, K, 2) is added to the torque of output step k.
+    """
+    N, K = U.shape[0], p_r.shape[0] - 1
+    M, hs = K * sub, h / sub
+    r, R, wc = geom[0], geom[1], geom[2]
+    cost = np.zeros(N)
+    X = np.empty((M + 1, 5))
+    F, u = np.empty(5), np.empty(2)
+    J, B = np.zeros((5, 5)), np.zeros((5, 2))
+    lam, nxt = np.empty(5), np.empty(5)
+    for n in range(N):
+        m, inertia, fr, c = P[n, 0], P[n, 1], P[n, 2], P[n, 3]
+        X[0] = X0[n]
+        for j in range(M):
+            k = j // sub
+            u[0], u[1] = U[n, k // hold, 0] + extra[n, k, 0], U[n, k // hold, 1] + extra[n, k, 1]
+            _rate(X[j], u, m, inertia, fr, c, r, R, wc, F, J, B)
+            X[j + 1] = X[j] + hs * F
+        for k in range(K + 1):
+            ex, ey = X[k * sub, 0] - p_r[k, 0], X[k * sub, 1] - p_r[k, 1]
+            err[n, k] = np.sqrt(ex * ex + ey * ey)
+            cost[n] += h * (ex * ex + ey * ey)
+        lam[:] = 0.0
+        lam[0], lam[1] = 2 * h * (X[M, 0] - p_r[K, 0]), 2 * h * (X[M, 1] - p_r[K, 1])
+        grad[n] = 0.0
+        for j in range(M - 1, -1, -1):
+            k = j // sub
+            u[0], u[1] = U[n, k // hold, 0] + extra[n, k, 0], U[n, k // hold, 1] + extra[n, k, 1]
+            _rate(X[j], u, m, inertia, fr, c, r, R, wc, F, J, B)
+            for i in range(2):
+                grad[n, k // hold, i] += hs * (B[3, i] * lam[3] + B[4, i] * lam[4])
+            for i in range(5):
+                nxt[i] = lam[i]
+                for a in range(5):
+                    nxt[i] += hs * J[a, i] * lam[a]
+            lam[:] = nxt
+            if j % sub == 0:
+                lam[0] += 2 * h * (X[j, 0] - p_r[k, 0])
+                lam[1] += 2 * h * (X[j, 1] - p_r[k, 1])
+    return cost
+
+
+def cost_and_gradient(u, X0, P, p_r, h, hold, geom, extra=None, sub=4):
+    """Integral of the squared position error per draw, its gradient, and the error (N, K+1)."""
+    N, K = X0.shape[0], p_r.shape[0] - 1
+    U = np.ascontiguousarray(u, dtype=float).reshape(N, -1, 2)
+    extra = np.zeros((N, K, 2)) if extra is None else np.ascontiguousarray(extra, dtype=float)
+    grad, err = np.zeros_like(U), np.zeros((N, K + 1))
+    cost = _cost(U, X0, P, p_r, h, hold, sub, np.asarray(geom, dtype=float), extra, grad, err)
+    return cost, grad.reshape(-1), err
+
+
+def open_loop_optimum(U0, X0, P, p_r, h, hold, geom, limit, maxiter, sub):
+    """Locally optimal torques within ``|tau_i| <= limit``: (cost per draw, error (N, K+1))."""
+
+    def fun(u):
+        c, g, _ = cost_and_gradient(u, X0, P, p_r, h, hold, geom, sub=sub)
+        return c.sum(), g
+
+    start = np.clip(U0, -limit, limit).ravel()
+    res = minimize(
+        fun, start, jac=True, method="L-BFGS-B", bounds=[(-limit, limit)] * start.size,
+        options={"maxiter": maxiter, "maxfun": 2 * maxiter, "ftol": 1e-12, "gtol": 1e-10},
+    )  # fmt: skip
+    cost, _, err = cost_and_gradient(res.x, X0, P, p_r, h, hold, geom, sub=sub)
+    return cost, err, res
+
+
+# ---------------------------------------------------------------------- the closed loops
+def _oracle(sc, kinematic, saturated: bool):
+    p = sc.plant
+    law = Backstepping(kinematic=kinematic, model=Platform(params=p.params, model=p.model), k4=10.0)
+    plant = dataclasses.replace(p, disturbance=None, actuator=p.actuator if saturated else None)
+    return dataclasses.replace(sc, plant=plant, controller=law)
+
+
+def _errors(scenarios):
+    res = stack_scenarios(scenarios).run()
+    return res, np.hypot(res.e[..., 0], res.e[..., 1])
+
+
+def main() -> None:
+    """Run the cases and print the table (and write the figure)."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--draws", type=int, default=50, help="search draws of the tuning run [50]")
+    ap.add_argument("--held-out", type=int, default=100)
+    ap.add_argument("--horizon", type=float, default=6.0, help="open-loop horizon (s) [6]")
+    ap.add_argument("--hold", type=int, default=10, help="steps a torque is held [10]")
+    ap.add_argument("--maxiter", type=int, default=1000)
+    ap.add_argument("--sub", type=int, default=2, help="Euler substeps of a 5 ms step [2]")
+    ap.add_argument("--figure", type=Path)
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    if args.quick:
+        args.held_out, args.maxiter = 10, 100
+    rows: list[tuple[str, np.ndarray, np.ndarray]] = []  # name, RMS per draw, median error
+    t0 = time.perf_counter()
+
+    def add(name, t, err, T=20.0):
+        rms = np.sqrt(np.trapezoid(err**2, t, axis=-1) / T)
+        rows.append((name, rms, np.median(err, axis=0), t))
+        cum = np.cumsum(err**2, axis=-1)
+        share = np.median(cum[:, np.searchsorted(t, 2.0)] / cum[:, -1])
+        print(
+            f"| {name} | {cvar(rms, 0.9):.4f} | {np.mean(rms):.4f} | {share:.3f} | "
+            f"{time.perf_counter() - t0:.0f} |",
+            flush=True,
+        )
+
+    print("| case | CVaR90 RMS (m) | mean RMS (m) | share of int e^2 before 2 s | at (s) |")
+    print("|---|---:|---:|---:|---:|")
+    laws, plans = {}, {}
+    for law, tuned in TUNED.items():
+        plan = plans[law] = load_tune(
+            SCENARIO, law, PARAMS, draws=args.draws, held_out=args.held_out
+        )
+        held = _Draws(plan, range(args.draws, args.draws + args.held_out))
+        for label, values in (("shipped", plan.nominal), ("tuned", np.array(tuned))):
+            res, err = _errors([with_gains(s, plan.gains, values) for s in held.scenarios])
+            add(f"{law}, {label} gains", res.t, err)
+            laws[law, label] = (res, err, held)
+    res, err, held = laws["sliding_mode", "shipped"]
+    S, t = held.scenarios, res.t
+    kin_tuned = with_gains(
+        S[0], plans["sliding_mode"].gains, np.array(TUNED["sliding_mode"])
+    ).controller.kinematic
+    for label, kin in (("shipped", S[0].controller.kinematic), ("sliding-mode tuned", kin_tuned)):
+        _, e = _errors([_oracle(s, kin, True) for s in S])
+        add(f"oracle backstepping, saturated, {label} k1, k2, ky", t, e)
+    _, e = _errors([_oracle(s, S[0].controller.kinematic, False) for s in S])
+    add("oracle backstepping, unsaturated, shipped k1, k2, ky", t, e)
+
+    # the open-loop optimum from the sliding-mode law's delivered torques
+    p0 = S[0].plant.params
+    geom = (float(p0.wheel_radius), float(p0.half_track), float(p0.coulomb_width))
+    P = np.array([[s.plant.params.mass, s.plant.params.inertia, s.plant.params.friction,
+                   s.plant.params.coulomb] for s in S], dtype=float)  # fmt: skip
+    X0 = np.array([[*s.q0, *s.V0] for s in S], dtype=float)
+    h = float(S[0].sim["dt"])
+    K = round(args.horizon / h) // args.hold * args.hold
+    p_r = S[0].reference.sample(h * np.arange(K + 1)).q_r[:, :2]
+    d = np.stack([s.plant.disturbance(t[:K]) for s in S])
+    u_law = res.tau_motor[:, :K].ravel()
+    _, _, e_model = cost_and_gradient(u_law, X0, P, p_r, h, 1, geom, d, sub=args.sub)
+    print(f"model check: |e_Euler - e_law| <= {np.max(np.abs(e_model - err[:, : K + 1])):.2e} m")
+    starts = [
+        laws["sliding_mode", k][0].tau_motor[:, : K : args.hold] for k in ("shipped", "tuned")
+    ]
+    t_ol = h * np.arange(K + 1)
+    for limit, label in ((2.5, "2.5 N m, no disturbance"), (3.0, "3 N m (limit + disturbance)")):
+        best = None
+        for U0 in starts:  # the draws are independent: the better start of each draw counts
+            cost, e, opt = open_loop_optimum(
+                U0, X0, P, p_r, h, args.hold, geom, limit, args.maxiter, args.sub
+            )
+            print(f"  optimiser ({label}): {opt.nit} iterations, {opt.message}", flush=True)
+            if best is None:
+                best = (cost, e)
+            else:
+                pick = cost < best[0]
+                best = (np.where(pick, cost, best[0]), np.where(pick[:, None], e, best[1]))
+        add(f"open-loop optimum, {label}", t_ol, best[1])
+    add("reach floor (proved)", t, np.stack([reach_floor(s, t) for s in S]))
+    if args.figure is not None:
+        _figure(rows, args.figure)
+
+
+def _figure(rows, path: Path) -> None:
+    from nonholo.results import atomic_write_bytes
+    from nonholo.viz.plots import figure_png
+    from nonholo.viz.style import new_figure
+
+    fig, ax = new_figure(7.0, 4.2)
+    for name, rms, med, t in rows:
+        if "tuned gains" in name and "sliding" not in name:
+            continue
+        keep = t <= 4.0
+        ax.plot(t[keep], med[keep], label=f"{name} (CVaR90 {cvar(rms, 0.9):.3f} m)", lw=1.2)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("median position error (m)")
+    ax.legend(fontsize=6)
+    atomic_write_bytes(path, figure_png(fig))
+
+
+if __name__ == "__main__":
+    main()
