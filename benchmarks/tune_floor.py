@@ -171,19 +171,20 @@ def main() -> None:
     ap.add_argument("--held-out", type=int, default=100)
     ap.add_argument("--horizon", type=float, default=6.0, help="open-loop horizon (s) [6]")
     ap.add_argument("--hold", type=int, default=10, help="steps a torque is held [10]")
-    ap.add_argument("--maxiter", type=int, default=1000)
+    ap.add_argument("--maxiter", type=int, default=400)
+    ap.add_argument("--optimise", type=int, default=20, help="draws given the optimum [20]")
     ap.add_argument("--sub", type=int, default=2, help="Euler substeps of a 5 ms step [2]")
     ap.add_argument("--figure", type=Path)
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     if args.quick:
-        args.held_out, args.maxiter = 10, 100
-    rows: list[tuple[str, np.ndarray, np.ndarray]] = []  # name, RMS per draw, median error
+        args.held_out, args.maxiter, args.optimise = 10, 100, 5
+    rows: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]] = []  # name, RMS, error, t
     t0 = time.perf_counter()
 
     def add(name, t, err, T=20.0):
         rms = np.sqrt(np.trapezoid(err**2, t, axis=-1) / T)
-        rows.append((name, rms, np.median(err, axis=0), t))
+        rows.append((name, rms, err, t))
         cum = np.cumsum(err**2, axis=-1)
         share = np.median(cum[:, np.searchsorted(t, 2.0)] / cum[:, -1])
         print(
@@ -215,54 +216,57 @@ def main() -> None:
     _, e = _errors([_oracle(s, S[0].controller.kinematic, False) for s in S])
     add("oracle backstepping, unsaturated, shipped k1, k2, ky", t, e)
 
-    # the open-loop optimum from the sliding-mode law's delivered torques
+    # the open-loop optimum from the sliding-mode law's delivered torques, on the draws where
+    # that law's RMS is largest; the other draws keep the proved reach floor (CVaR is
+    # monotone: a per-draw lower bound gives a lower bound of the CVaR)
+    floor = np.stack([reach_floor(s, t) for s in S])
+    hard = np.sort(np.argsort(np.sqrt(np.mean(err**2, axis=-1)))[-args.optimise :])
     p0 = S[0].plant.params
     geom = (float(p0.wheel_radius), float(p0.half_track), float(p0.coulomb_width))
-    P = np.array([[s.plant.params.mass, s.plant.params.inertia, s.plant.params.friction,
-                   s.plant.params.coulomb] for s in S], dtype=float)  # fmt: skip
-    X0 = np.array([[*s.q0, *s.V0] for s in S], dtype=float)
+    P = np.array([[S[k].plant.params.mass, S[k].plant.params.inertia, S[k].plant.params.friction,
+                   S[k].plant.params.coulomb] for k in hard], dtype=float)  # fmt: skip
+    X0 = np.array([[*S[k].q0, *S[k].V0] for k in hard], dtype=float)
     h = float(S[0].sim["dt"])
     K = round(args.horizon / h) // args.hold * args.hold
     p_r = S[0].reference.sample(h * np.arange(K + 1)).q_r[:, :2]
-    d = np.stack([s.plant.disturbance(t[:K]) for s in S])
-    u_law = res.tau_motor[:, :K].ravel()
+    d = np.stack([S[k].plant.disturbance(t[:K]) for k in hard])
+    u_law = res.tau_motor[hard, :K].ravel()
     _, _, e_model = cost_and_gradient(u_law, X0, P, p_r, h, 1, geom, d, sub=args.sub)
-    print(f"model check: |e_Euler - e_law| <= {np.max(np.abs(e_model - err[:, : K + 1])):.2e} m")
-    starts = [
-        laws["sliding_mode", k][0].tau_motor[:, : K : args.hold] for k in ("shipped", "tuned")
-    ]
-    t_ol = h * np.arange(K + 1)
+    gap = np.abs(e_model - err[hard, : K + 1])
+    print(
+        f"model check: |e_Euler - e_law| max {gap.max():.2e} m, RMS {np.sqrt(np.mean(gap**2)):.2e} m"
+    )
+    U0 = res.tau_motor[hard, : K : args.hold]
     for limit, label in ((2.5, "2.5 N m, no disturbance"), (3.0, "3 N m (limit + disturbance)")):
-        best = None
-        for U0 in starts:  # the draws are independent: the better start of each draw counts
-            cost, e, opt = open_loop_optimum(
-                U0, X0, P, p_r, h, args.hold, geom, limit, args.maxiter, args.sub
-            )
-            print(f"  optimiser ({label}): {opt.nit} iterations, {opt.message}", flush=True)
-            if best is None:
-                best = (cost, e)
-            else:
-                pick = cost < best[0]
-                best = (np.where(pick, cost, best[0]), np.where(pick[:, None], e, best[1]))
-        add(f"open-loop optimum, {label}", t_ol, best[1])
-    add("reach floor (proved)", t, np.stack([reach_floor(s, t) for s in S]))
+        _, e, opt = open_loop_optimum(
+            U0, X0, P, p_r, h, args.hold, geom, limit, args.maxiter, args.sub
+        )
+        print(f"  optimiser ({label}): {opt.nit} iterations, {opt.message}", flush=True)
+        full = floor.copy()
+        full[hard] = 0.0
+        full[hard, : K + 1] = e
+        add(f"open-loop optimum, {label}, {len(hard)} hardest draws (else reach floor)", t, full)
+    add("reach floor (proved)", t, floor)
     if args.figure is not None:
-        _figure(rows, args.figure)
+        _figure(rows, hard, args.figure)
 
 
-def _figure(rows, path: Path) -> None:
+def _figure(rows, hard, path: Path) -> None:
+    """Median position error over the draws given the open-loop optimum, first 4 s."""
     from nonholo.results import atomic_write_bytes
     from nonholo.viz.plots import figure_png
     from nonholo.viz.style import new_figure
 
     fig, ax = new_figure(7.0, 4.2)
-    for name, rms, med, t in rows:
-        if "tuned gains" in name and "sliding" not in name:
+    for name, rms, err, t in rows:
+        if ("tuned" in name and not name.startswith("sliding")) or "sliding-mode tuned" in name:
             continue
         keep = t <= 4.0
-        ax.plot(t[keep], med[keep], label=f"{name} (CVaR90 {cvar(rms, 0.9):.3f} m)", lw=1.2)
+        ax.plot(t[keep], np.median(err[hard][:, keep], axis=0), lw=1.2,
+                label=f"{name.replace(f', {len(hard)} hardest draws (else reach floor)', '')} "
+                f"(CVaR90 {cvar(rms, 0.9):.3f} m)")  # fmt: skip
     ax.set_xlabel("t (s)")
-    ax.set_ylabel("median position error (m)")
+    ax.set_ylabel(f"median position error of the {len(hard)} hardest draws (m)")
     ax.legend(fontsize=6)
     atomic_write_bytes(path, figure_png(fig))
 

@@ -148,6 +148,7 @@ def test_held_out_draws_are_disjoint_from_the_search_draws():
 def test_every_candidate_sees_the_same_draws_and_a_robot_equals_its_own_run():
     plan = _plan()
     draws = _Draws(plan, search_indices(plan))
+    assert draws.shared_controller  # no draw changes the law: it is built once a candidate
     values = np.array([[10.0, 0.5], [25.0, 2.0], [10.0, 0.5]])
     rec = evaluate(plan, values, draws)
     assert np.array_equal(rec["rms_position_error"][0], rec["rms_position_error"][2])
@@ -274,3 +275,21 @@ def test_no_law_beats_the_reach_floor_of_the_torque_limit():
     free = dataclasses.replace(sc, plant=dataclasses.replace(sc.plant, actuator=None))
     with pytest.raises(ValueError, match="finite torque_limit"):
         reach_floor(free, res.t)
+
+
+def test_a_draw_that_changes_the_law_keeps_its_own_law_under_every_candidate():
+    text = TEXT.replace(
+        b"[uncertainty]\n",
+        b'[uncertainty]\n"controller.k1" = { dist = "uniform", low = 1.0, high = 3.0 }\n',
+    )
+    plan = tune_from_text(
+        text, "t.toml", "robust_damping", ["k4"], draws=3, held_out=1, output_every=1
+    )
+    draws = _Draws(plan, search_indices(plan))
+    assert not draws.shared_controller
+    assert len({sc.controller.kinematic.k1 for sc in draws.scenarios}) == 3
+    rec = evaluate(plan, [plan.nominal, [20.0]], draws)
+    for k, s in enumerate(build_samples(plan.mc, list(draws.indices))):
+        alone = run_task(("single", [k], s.scenario, plan.mc.settings))["records"][k]
+        assert alone["metrics"]["rms_position_error"] == rec["rms_position_error"][0, k]
+    assert not np.array_equal(rec["rms_position_error"][0], rec["rms_position_error"][1])

@@ -644,6 +644,27 @@ class _Draws:
     def __init__(self, plan: TunePlan, indices: Sequence[int]) -> None:
         self.indices = list(indices)
         self.scenarios = [s.scenario for s in build_samples(plan.mc, self.indices)]
+        # one controller for every draw (no draw changes it): a candidate's law is then built
+        # once, not once per draw (the law's validation was 30 % of a generation's Python)
+        first = self.scenarios[0].controller if self.scenarios else None
+        self.shared_controller = all(_same(s.controller, first) for s in self.scenarios)
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Field-by-field equality of (nested) dataclasses, arrays compared element by element."""
+    if dataclasses.is_dataclass(a) and not isinstance(a, type):
+        return type(a) is type(b) and all(
+            _same(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a)
+        )
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return bool(np.array_equal(a, b))
+    if isinstance(a, list | tuple):
+        return (
+            type(a) is type(b)
+            and len(a) == len(b)
+            and all(_same(x, y) for x, y in zip(a, b, strict=True))
+        )
+    return bool(a == b)
 
 
 def _run_rows(
@@ -706,7 +727,11 @@ def evaluate(
     values = np.atleast_2d(np.asarray(values, dtype=float))
     C, D = values.shape[0], len(draws.scenarios)
     oe = plan.output_every if output_every is None else output_every
-    scenarios = [with_gains(sc, plan.gains, v) for v in values for sc in draws.scenarios]
+    if draws.shared_controller:
+        laws = [with_gains(draws.scenarios[0], plan.gains, v).controller for v in values]
+        scenarios = [dataclasses.replace(sc, controller=c) for c in laws for sc in draws.scenarios]
+    else:
+        scenarios = [with_gains(sc, plan.gains, v) for v in values for sc in draws.scenarios]
     out: dict[str, np.ndarray] = {k: np.full(C * D, math.nan) for k in (*METRICS, "peak_command")}
     out["failed"] = np.zeros(C * D, dtype=bool)
     out["status"] = np.empty(C * D, dtype=object)
