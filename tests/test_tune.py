@@ -263,6 +263,7 @@ def test_cli_refuses_a_scenario_without_uncertainty(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_no_law_beats_the_reach_floor_of_the_torque_limit():
     """reach_floor: the robot's speed grows by at most a = 2 (tau_max + d_max + c) / (rho m)."""
     sc = parse_scenario(tomllib.loads(TEXT.decode()), "reach.toml")
@@ -277,6 +278,7 @@ def test_no_law_beats_the_reach_floor_of_the_torque_limit():
         reach_floor(free, res.t)
 
 
+@pytest.mark.slow
 def test_a_draw_that_changes_the_law_keeps_its_own_law_under_every_candidate():
     text = TEXT.replace(
         b"[uncertainty]\n",
