@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import tomllib
 from pathlib import Path
@@ -19,6 +20,7 @@ from nonholo.tune import (
     dumps_toml,
     evaluate,
     held_out_indices,
+    reach_floor,
     run_tune,
     search,
     search_indices,
@@ -146,6 +148,7 @@ def test_held_out_draws_are_disjoint_from_the_search_draws():
 def test_every_candidate_sees_the_same_draws_and_a_robot_equals_its_own_run():
     plan = _plan()
     draws = _Draws(plan, search_indices(plan))
+    assert draws.shared_controller  # no draw changes the law: it is built once a candidate
     values = np.array([[10.0, 0.5], [25.0, 2.0], [10.0, 0.5]])
     rec = evaluate(plan, values, draws)
     assert np.array_equal(rec["rms_position_error"][0], rec["rms_position_error"][2])
@@ -258,3 +261,37 @@ def test_cli_refuses_a_scenario_without_uncertainty(tmp_path, capsys):
     assert _cli(tmp_path, "--controller", "robust_damping", "--params", "k4", text=text) == 2
     assert "[uncertainty] table is required" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow
+def test_no_law_beats_the_reach_floor_of_the_torque_limit():
+    """reach_floor: the robot's speed grows by at most a = 2 (tau_max + d_max + c) / (rho m)."""
+    sc = parse_scenario(tomllib.loads(TEXT.decode()), "reach.toml")
+    res = sc.run()
+    error = np.hypot(res.e[:, 0], res.e[:, 1])
+    floor = reach_floor(sc, res.t)
+    assert floor[0] == pytest.approx(error[0], abs=1e-12)  # at rest at t = 0 it is the error
+    assert floor[50] > 0.1  # not trivial over the first half second ...
+    assert np.all(error >= floor - 1e-12)  # ... and never beaten
+    free = dataclasses.replace(sc, plant=dataclasses.replace(sc.plant, actuator=None))
+    with pytest.raises(ValueError, match="finite torque_limit"):
+        reach_floor(free, res.t)
+
+
+@pytest.mark.slow
+def test_a_draw_that_changes_the_law_keeps_its_own_law_under_every_candidate():
+    text = TEXT.replace(
+        b"[uncertainty]\n",
+        b'[uncertainty]\n"controller.k1" = { dist = "uniform", low = 1.0, high = 3.0 }\n',
+    )
+    plan = tune_from_text(
+        text, "t.toml", "robust_damping", ["k4"], draws=3, held_out=1, output_every=1
+    )
+    draws = _Draws(plan, search_indices(plan))
+    assert not draws.shared_controller
+    assert len({sc.controller.kinematic.k1 for sc in draws.scenarios}) == 3
+    rec = evaluate(plan, [plan.nominal, [20.0]], draws)
+    for k, s in enumerate(build_samples(plan.mc, list(draws.indices))):
+        alone = run_task(("single", [k], s.scenario, plan.mc.settings))["records"][k]
+        assert alone["metrics"]["rms_position_error"] == rec["rms_position_error"][0, k]
+    assert not np.array_equal(rec["rms_position_error"][0], rec["rms_position_error"][1])
