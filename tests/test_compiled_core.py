@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 import re
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -279,3 +281,23 @@ def test_default_uses_the_compiled_core() -> None:
     plant = nh.Platform(PAPER)
     res = nh.simulate(plant, _backstepping(plant), CIRCLE, (0.0, 0.0, 0.0), t_final=0.1, dt=1e-2)
     assert res.info["kernel"] == "compiled"
+
+
+def test_a_kernel_marked_after_compilation_compiles_as_its_module_imports(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A module imported after the first compilation (a lazily imported law, a user's kernel)
+    # marks its kernels while its own import runs: the one being decorated is not yet an
+    # attribute of the module, and must still compile, along with the ones before it.
+    jit.ensure_compiled()
+    (tmp_path / "late_kernels.py").write_text(
+        "from nonholo.kernels.jit import kernel\n\n\n"
+        "@kernel\ndef once(x):\n    return x + 1.0\n\n\n"
+        "@kernel\ndef twice(x):\n    return 2.0 * once(x)\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import late_kernels  # type: ignore[import-not-found]
+
+    assert late_kernels.twice(3.0) == 8.0
+    assert hasattr(late_kernels.twice, "py_func")  # a numba dispatcher, not the plain function
+    monkeypatch.delitem(sys.modules, "late_kernels")

@@ -59,7 +59,7 @@ def kernel(fn: Callable[..., Any] | None = None, **options: Any) -> Any:
         _MARKED.append((f.__module__, f.__name__))
         _OPTIONS.setdefault(f.__module__, {})[f.__name__] = options
         if _NUMBA is not None:  # marked after the first compilation: compile it now
-            _compile_new()
+            _compile_new(f)
             return _DISPATCHERS.get(f, f)
         return f
 
@@ -116,7 +116,9 @@ def _import_numba() -> Any:
     return _NUMBA
 
 
-def _compile_new() -> None:
+def _compile_new(pending: Callable[..., Any] | None = None) -> None:
+    """Compile every marked function not compiled yet; ``pending``: the one being marked,
+    which its module does not hold yet (its decorator has not returned)."""
     global _SEEN
     if _SEEN == len(_MARKED):
         return
@@ -125,7 +127,9 @@ def _compile_new() -> None:
     for module_name, names in _OPTIONS.items():
         module = sys.modules[module_name]
         for name, options in names.items():
-            plain = getattr(module, name)
+            plain = getattr(module, name, None)
+            if plain is None and pending is not None and pending.__name__ == name:
+                plain = pending if pending.__module__ == module_name else None
             if plain in _DISPATCHERS.values():
                 continue
             if plain not in _DISPATCHERS:
