@@ -1,9 +1,9 @@
 r"""Compiled forms of the whole-body kinematics and dynamics, on one robot's rows of the table.
 
-The same algorithms as :mod:`nonholo.manipulator.kinematics` and
+The same quantities as :mod:`nonholo.manipulator.kinematics` and
 :mod:`nonholo.manipulator.dynamics` (forward kinematics along the chain, the recursive
-Newton–Euler algorithm of Luh, Walker and Paul, Walker and Orin's unit-acceleration columns for
-the mass matrix), written as :func:`~nonholo.kernels.kernel` functions ``f(W, j, rows...)`` of
+Newton–Euler algorithm of Luh, Walker and Paul [1]_ as one outward pass shared by the
+dynamics, the task drift and the end-effector acceleration, and one inward pass), written as :func:`~nonholo.kernels.kernel` functions ``f(W, j, rows...)`` of
 the simulation core (:mod:`nonholo.kernels.builder`): robot j's quantities are the column
 ``W[:, j]``, and every intermediate (frames, link velocities, mass-matrix columns) lives in
 scratch rows the caller reserved, so nothing is allocated in the loop.
@@ -25,14 +25,20 @@ are compiled as functions of their own (``inline="never"``), once for every loop
 them: inlined at each of their call sites in a closed loop (the plant's and the controller's
 model each call them), they made one loop's first compilation take minutes.
 
-``tests/manipulator/test_mm_compiled_forms.py`` holds every form to its numpy twin (1e-12).
+The reduced mass matrix is formed by the composite-rigid-body algorithm [2]_, [3]_
+(:func:`mass_matrix`), where the numpy form takes Walker and Orin's unit-acceleration columns
+(one Newton–Euler pass per column): two formulations, which
+``tests/manipulator/test_mm_compiled_forms.py`` holds to each other (1e-12), as it holds every
+form to its numpy twin. An inverse dynamics needs no mass matrix: one pass at the commanded
+acceleration (:func:`generalised_force`).
 
 References
 ----------
 .. [1] J. Y. S. Luh, M. W. Walker and R. P. C. Paul, "On-line computational scheme for
    mechanical manipulators", ASME J. Dyn. Syst. Meas. Control 102, 1980.
 .. [2] M. W. Walker and D. E. Orin, "Efficient dynamic computer simulation of robotic
-   mechanisms", ASME J. Dyn. Syst. Meas. Control 104, 1982.
+   mechanisms", ASME J. Dyn. Syst. Meas. Control 104, 1982 (method 3: composite bodies).
+.. [3] R. Featherstone, *Rigid Body Dynamics Algorithms*, Springer 2008, Sec. 6.2.
 """
 
 from __future__ import annotations
@@ -49,9 +55,13 @@ __all__ = [
     "frames",
     "frames_rows",
     "friction",
+    "generalised_force",
     "generalised_input",
+    "inward",
     "kinematics",
+    "mass_matrix",
     "matvec",
+    "outward",
     "reduced",
     "reduced_rows",
     "rnea",
@@ -86,9 +96,8 @@ def frames_rows(n: int) -> int:
 
 
 def reduced_rows(n: int) -> int:
-    """Scratch rows :func:`reduced` needs for ``n`` joints (link motion, S columns, M S)."""
-    nq, nn = n + 3, n + 2
-    return 9 * n + 4 * nq + nq * nn
+    """Scratch rows :func:`reduced` and :func:`generalised_force` need (link motion, q_dot, q_ddot, forces)."""
+    return 9 * n + 3 * (n + 3)
 
 
 @kernel(inline="never")
@@ -164,17 +173,20 @@ def _cross(a0, a1, a2, b0, b1, b2):
 
 
 @kernel(inline="never")
-def rnea(W, j, q, f, g, n, qd, qdd, gscale, s, out):
-    r"""``M(q) qdd + C(q, qd) qd + gscale g(q)`` (3 + n rows at ``out``): ``dynamics.inverse_dynamics``.
+def outward(W, j, q, f, n, wz, ax, ay, az, alz, qd, qdd, s):
+    r"""Newton–Euler outward pass (``dynamics._outward``): each link's motion in the world frame.
 
-    Outward pass of angular velocity, angular acceleration and joint-origin acceleration
-    (kept in the 9 n scratch rows at ``s``), inward pass of link forces and moments; gravity is
-    an upward acceleration ``gscale * g`` of the root.
+    The root (the platform at ``(q_x, q_y, 0)``) turns at ``wz`` about the vertical with angular
+    acceleration ``alz``, its point accelerating at ``(ax, ay, az)`` (``az``: gravity as an
+    upward acceleration, or 0); the joint rates are the n rows at ``qd`` and the joint
+    accelerations the n rows at ``qdd`` (``qdd = -1``: zero). Stores link k's angular
+    velocity, angular acceleration and joint-origin acceleration in rows ``s + 9 k ..`` when
+    ``s >= 0``, and returns the last link's ``(w, alpha, a, o)`` (12 numbers). Needs
+    :func:`frames` at ``f``.
     """
-    t = g + G_STRIDE * n
-    wp0, wp1, wp2 = 0.0, 0.0, W[qd + 2, j]
-    ap0, ap1, ap2 = 0.0, 0.0, W[qdd + 2, j]
-    lp0, lp1, lp2 = W[qdd, j], W[qdd + 1, j], gscale * W[t + T_GRAV, j]
+    wp0, wp1, wp2 = 0.0, 0.0, wz
+    ap0, ap1, ap2 = 0.0, 0.0, alz
+    lp0, lp1, lp2 = ax, ay, az
     op0, op1, op2 = W[q, j], W[q + 1, j], 0.0
     for k in range(n):
         jf = f + F_HEAD + F_STRIDE * k
@@ -184,17 +196,44 @@ def rnea(W, j, q, f, g, n, qd, qdd, gscale, s, out):
         y0, y1, y2 = _cross(wp0, wp1, wp2, r0, r1, r2)
         y0, y1, y2 = _cross(wp0, wp1, wp2, y0, y1, y2)
         lp0, lp1, lp2 = lp0 + x0 + y0, lp1 + x1 + y1, lp2 + x2 + y2
-        qj, qjj = W[qd + 3 + k, j], W[qdd + 3 + k, j]
+        qj = W[qd + k, j]
+        qjj = W[qdd + k, j] if qdd >= 0 else 0.0
         z0, z1, z2 = W[jf + F_Z, j], W[jf + F_Z + 1, j], W[jf + F_Z + 2, j]
         wz0, wz1, wz2 = z0 * qj, z1 * qj, z2 * qj
         x0, x1, x2 = _cross(wp0, wp1, wp2, wz0, wz1, wz2)
         ap0, ap1, ap2 = ap0 + z0 * qjj + x0, ap1 + z1 * qjj + x1, ap2 + z2 * qjj + x2
         wp0, wp1, wp2 = wp0 + wz0, wp1 + wz1, wp2 + wz2
-        sk = s + 9 * k
-        W[sk, j], W[sk + 1, j], W[sk + 2, j] = wp0, wp1, wp2
-        W[sk + 3, j], W[sk + 4, j], W[sk + 5, j] = ap0, ap1, ap2
-        W[sk + 6, j], W[sk + 7, j], W[sk + 8, j] = lp0, lp1, lp2
+        if s >= 0:
+            sk = s + 9 * k
+            W[sk, j], W[sk + 1, j], W[sk + 2, j] = wp0, wp1, wp2
+            W[sk + 3, j], W[sk + 4, j], W[sk + 5, j] = ap0, ap1, ap2
+            W[sk + 6, j], W[sk + 7, j], W[sk + 8, j] = lp0, lp1, lp2
         op0, op1, op2 = o0, o1, o2
+    return wp0, wp1, wp2, ap0, ap1, ap2, lp0, lp1, lp2, op0, op1, op2
+
+
+@kernel
+def _tip_acceleration(W, j, f, n, m):
+    r"""The end-effector point's :math:`a + \alpha\times r + \omega\times(\omega\times r)`
+    from the last link's motion ``m`` (:func:`outward`'s 12 numbers)."""
+    w0, w1, w2, a0, a1, a2, l0, l1, l2, o0, o1, o2 = m
+    pe = f + F_HEAD + F_STRIDE * n
+    r0, r1, r2 = W[pe, j] - o0, W[pe + 1, j] - o1, W[pe + 2, j] - o2
+    x0, x1, x2 = _cross(a0, a1, a2, r0, r1, r2)
+    y0, y1, y2 = _cross(w0, w1, w2, r0, r1, r2)
+    y0, y1, y2 = _cross(w0, w1, w2, y0, y1, y2)
+    return l0 + x0 + y0, l1 + x1 + y1, l2 + x2 + y2
+
+
+@kernel(inline="never")
+def inward(W, j, q, f, g, n, ax, ay, alz, s, out):
+    r"""Newton–Euler inward pass: the generalised forces (3 + n rows at ``out``).
+
+    Link forces and moments from the link motion :func:`outward` stored at ``s``, the masses
+    and world inertias of the geometry at ``g`` and the frames at ``f``; the platform (a mass
+    at ``(q_x, q_y)`` with a yaw inertia) accelerates at ``(ax, ay)`` and ``alz``.
+    """
+    t = g + G_STRIDE * n
     f0, f1, f2 = 0.0, 0.0, 0.0
     n0, n1, n2 = 0.0, 0.0, 0.0
     for k in range(n - 1, -1, -1):
@@ -235,65 +274,153 @@ def rnea(W, j, q, f, g, n, qd, qdd, gscale, s, out):
     j0 = f + F_HEAD
     d0, d1, d2 = W[j0 + F_O, j] - W[q, j], W[j0 + F_O + 1, j] - W[q + 1, j], W[j0 + F_O + 2, j]
     k0, k1, k2 = _cross(d0, d1, d2, f0, f1, f2)
-    W[out, j] = W[t + T_MB, j] * W[qdd, j] + f0
-    W[out + 1, j] = W[t + T_MB, j] * W[qdd + 1, j] + f1
-    W[out + 2, j] = W[t + T_IB, j] * W[qdd + 2, j] + n2 + k2
+    W[out, j] = W[t + T_MB, j] * ax + f0
+    W[out + 1, j] = W[t + T_MB, j] * ay + f1
+    W[out + 2, j] = W[t + T_IB, j] * alz + n2 + k2
+
+
+@kernel(inline="never")
+def rnea(W, j, q, f, g, n, qd, qdd, gscale, s, out):
+    r"""``M(q) qdd + C(q, qd) qd + gscale g(q)`` (3 + n rows at ``out``): ``dynamics.inverse_dynamics``.
+
+    :func:`outward` (link motion kept in the 9 n scratch rows at ``s``), then :func:`inward`;
+    gravity is an upward acceleration ``gscale * g`` of the root.
+    """
+    az = gscale * W[g + G_STRIDE * n + T_GRAV, j]
+    ax, ay, alz = W[qdd, j], W[qdd + 1, j], W[qdd + 2, j]
+    outward(W, j, q, f, n, W[qd + 2, j], ax, ay, az, alz, qd + 3, qdd + 3, s)
+    inward(W, j, q, f, g, n, ax, ay, alz, s, out)
+
+
+@kernel
+def _motion(W, j, f, a, ct, st, d, px, py):
+    r"""Unit motion of reduced coordinate ``a`` (``v``, ``w``, then the joints), as the angular
+    velocity and the velocity of the platform's point ``P = (q_x, q_y, 0)``: 6 numbers."""
+    if a == 0:  # v: translation along the heading
+        return 0.0, 0.0, 0.0, ct, st, 0.0
+    if a == 1:  # w: rotation about the vertical through the wheel axle's midpoint
+        return 0.0, 0.0, 1.0, -d * st, d * ct, 0.0
+    jf = f + F_HEAD + F_STRIDE * (a - 2)
+    z0, z1, z2 = W[jf + F_Z, j], W[jf + F_Z + 1, j], W[jf + F_Z + 2, j]
+    r0, r1, r2 = W[jf + F_O, j] - px, W[jf + F_O + 1, j] - py, W[jf + F_O + 2, j]
+    v0, v1, v2 = _cross(r0, r1, r2, z0, z1, z2)  # v_P = z x (P - o) = (o - P) x z
+    return z0, z1, z2, v0, v1, v2
+
+
+@kernel
+def _inner(m, h0, h1, h2, K00, K01, K02, K11, K12, K22, u, x):
+    r"""Kinetic-energy inner product of unit motions ``u``, ``x`` (:func:`_motion`) on a composite
+    body of mass ``m``, first moment ``h`` and inertia ``K`` about ``P``:
+    :math:`m v_u\cdot v_x + v_u\cdot(\omega_x\times h) + v_x\cdot(\omega_u\times h)
+    + \omega_u^TK\omega_x`."""
+    a0, a1, a2, b0, b1, b2 = u
+    c0, c1, c2, e0, e1, e2 = x
+    s0, s1, s2 = _cross(c0, c1, c2, h0, h1, h2)
+    t0, t1, t2 = _cross(a0, a1, a2, h0, h1, h2)
+    Kc0 = K00 * c0 + K01 * c1 + K02 * c2
+    Kc1 = K01 * c0 + K11 * c1 + K12 * c2
+    Kc2 = K02 * c0 + K12 * c1 + K22 * c2
+    return (
+        m * (b0 * e0 + b1 * e1 + b2 * e2) + (b0 * s0 + b1 * s1 + b2 * s2)
+        + (e0 * t0 + e1 * t1 + e2 * t2) + (a0 * Kc0 + a1 * Kc1 + a2 * Kc2)
+    )  # fmt: skip
+
+
+@kernel(inline="never")
+def mass_matrix(W, j, q, g, n, f, M):
+    r"""The reduced mass matrix :math:`\tilde M = \tilde S^TM\tilde S` (row-major at ``M``).
+
+    The composite-rigid-body algorithm (Walker and Orin's method 3; Featherstone,
+    *Rigid Body Dynamics Algorithms*, 2008, Sec. 6.2) in the world frame, on the reduced
+    coordinates directly: inward over the links, the composite body of links ``k ..``
+    (mass, first moment and inertia about the platform's point ``P``), and
+    :math:`\tilde M_{ab} = \langle e_a, e_b\rangle` (:func:`_inner`) of the unit motions of
+    coordinates ``a <= b`` on the composite body that ``b`` moves; the platform (a mass at
+    ``P`` with a yaw inertia) joins for the base block. Needs :func:`frames` at ``f``.
+    """
+    nn = n + 2
+    t = g + G_STRIDE * n
+    d = W[t + T_D, j]
+    ct, st = sincos(W[q + 2, j])
+    px, py = W[q, j], W[q + 1, j]
+    mc, h0, h1, h2 = 0.0, 0.0, 0.0, 0.0
+    K00, K01, K02, K11, K12, K22 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    for k in range(n - 1, -1, -1):
+        jf = f + F_HEAD + F_STRIDE * k
+        m = W[g + G_STRIDE * k + G_MASS, j]
+        r0, r1, r2 = W[jf + F_C, j] - px, W[jf + F_C + 1, j] - py, W[jf + F_C + 2, j]
+        I = jf + F_I  # noqa: E741
+        rr = r0 * r0 + r1 * r1 + r2 * r2
+        mc += m
+        h0, h1, h2 = h0 + m * r0, h1 + m * r1, h2 + m * r2
+        K00 += W[I, j] + m * (rr - r0 * r0)
+        K01 += W[I + 1, j] - m * (r0 * r1)
+        K02 += W[I + 2, j] - m * (r0 * r2)
+        K11 += W[I + 4, j] + m * (rr - r1 * r1)
+        K12 += W[I + 5, j] - m * (r1 * r2)
+        K22 += W[I + 8, j] + m * (rr - r2 * r2)
+        b = 2 + k
+        x = _motion(W, j, f, b, ct, st, d, px, py)
+        for a in range(b + 1):
+            u = _motion(W, j, f, a, ct, st, d, px, py)
+            val = _inner(mc, h0, h1, h2, K00, K01, K02, K11, K12, K22, u, x)
+            W[M + a * nn + b, j] = val
+            W[M + b * nn + a, j] = val
+    mc += W[t + T_MB, j]
+    K22 += W[t + T_IB, j]
+    for b in range(2):
+        x = _motion(W, j, f, b, ct, st, d, px, py)
+        for a in range(b + 1):
+            u = _motion(W, j, f, a, ct, st, d, px, py)
+            val = _inner(mc, h0, h1, h2, K00, K01, K02, K11, K12, K22, u, x)
+            W[M + a * nn + b, j] = val
+            W[M + b * nn + a, j] = val
+
+
+@kernel(inline="never")
+def generalised_force(W, j, q, nu, a, g, n, f, s, out):
+    r""":math:`\tilde S^T\mathrm{ID}(\tilde S\nu, \tilde Sa + \dot{\tilde S}\nu, g) + \tilde F(\nu)`
+    (2 + n rows at ``out``): :math:`\tilde M a + \tilde b` by one Newton–Euler pass.
+
+    ``a = -1``: zero acceleration, the bias :math:`\tilde b`. Needs :func:`frames` at ``f`` and
+    :func:`reduced_rows` scratch rows at ``s``.
+    """
+    nq = n + 3
+    t = g + G_STRIDE * n
+    qd = s + 9 * n
+    qdd = qd + nq
+    hq = qdd + nq
+    d = W[t + T_D, j]
+    ct, st = sincos(W[q + 2, j])
+    v, w = W[nu, j], W[nu + 1, j]
+    a0, a1 = (W[a, j], W[a + 1, j]) if a >= 0 else (0.0, 0.0)
+    W[qd, j], W[qd + 1, j], W[qd + 2, j] = v * ct - d * w * st, v * st + d * w * ct, w  # S nu
+    W[qdd, j] = (ct * a0 - d * st * a1) + (-st * w * v - d * ct * w * w)  # S a + S_dot nu
+    W[qdd + 1, j] = (st * a0 + d * ct * a1) + (ct * w * v - d * st * w * w)
+    W[qdd + 2, j] = a1
+    for k in range(n):
+        W[qd + 3 + k, j] = W[nu + 2 + k, j]
+        W[qdd + 3 + k, j] = W[a + 2 + k, j] if a >= 0 else 0.0
+    rnea(W, j, q, f, g, n, qd, qdd, 1.0, s, hq)
+    W[out, j] = ct * W[hq, j] + st * W[hq + 1, j]  # S^T (.)
+    W[out + 1, j] = -d * st * W[hq, j] + d * ct * W[hq + 1, j] + W[hq + 2, j]
+    for k in range(n):
+        W[out + 2 + k, j] = W[hq + 3 + k, j]
+    friction(W, j, nu, g, n, out)
 
 
 @kernel(inline="never")
 def reduced(W, j, q, nu, g, n, f, s, M, h):
     r"""``M_tilde`` (row-major at ``M``) and ``b_tilde`` (at ``h``) at ``(q, nu)``: ``reduced_dynamics``.
 
-    Needs :func:`frames` at ``f`` and :func:`reduced_rows` scratch rows at ``s``. The bias is
+    Needs :func:`frames` at ``f`` and :func:`reduced_rows` scratch rows at ``s``.
+    :math:`\tilde M` by the composite-rigid-body algorithm (:func:`mass_matrix`); the bias
     :math:`\tilde S^T(M\dot{\tilde S}\nu + C\dot q + g) + \tilde F` with the platform's viscous
-    and smoothed Coulomb wheel friction (Eq. (8)); column k of :math:`\tilde M` is
-    :math:`\tilde S^T M\tilde S e_k` by a Newton–Euler pass at zero velocity and gravity.
+    and smoothed Coulomb wheel friction (Eq. (8)) by one Newton–Euler pass
+    (:func:`generalised_force`).
     """
-    nq, nn = n + 3, n + 2
-    t = g + G_STRIDE * n
-    qd = s + 9 * n
-    qdd = qd + nq
-    col = qdd + nq
-    hq = col + nq
-    MS = hq + nq  # (nq, nn) row-major
-    d = W[t + T_D, j]
-    ct, st = sincos(W[q + 2, j])
-    v, w = W[nu, j], W[nu + 1, j]
-    W[qd, j], W[qd + 1, j], W[qd + 2, j] = v * ct - d * w * st, v * st + d * w * ct, w  # S nu
-    W[qdd, j] = -st * w * v - d * ct * w * w  # S_dot nu
-    W[qdd + 1, j] = ct * w * v - d * st * w * w
-    W[qdd + 2, j] = 0.0
-    for k in range(n):
-        W[qd + 3 + k, j] = W[nu + 2 + k, j]
-        W[qdd + 3 + k, j] = 0.0
-    rnea(W, j, q, f, g, n, qd, qdd, 1.0, s, hq)
-    for i in range(nq):
-        W[qd + i, j] = 0.0
-    for c in range(nn):
-        for i in range(nq):
-            W[col + i, j] = 0.0
-        if c == 0:
-            W[col, j], W[col + 1, j] = ct, st
-        elif c == 1:
-            W[col, j], W[col + 1, j], W[col + 2, j] = -d * st, d * ct, 1.0
-        else:
-            W[col + c + 1, j] = 1.0
-        rnea(W, j, q, f, g, n, qd, col, 0.0, s, qdd)  # qdd's rows reused as the column's output
-        for i in range(nq):
-            W[MS + i * nn + c, j] = W[qdd + i, j]
-    # S^T (.)
-    W[h, j] = ct * W[hq, j] + st * W[hq + 1, j]
-    W[h + 1, j] = -d * st * W[hq, j] + d * ct * W[hq + 1, j] + W[hq + 2, j]
-    for k in range(n):
-        W[h + 2 + k, j] = W[hq + 3 + k, j]
-    for c in range(nn):
-        W[M + c, j] = ct * W[MS + c, j] + st * W[MS + nn + c, j]
-        W[M + nn + c, j] = (
-            -d * st * W[MS + c, j] + d * ct * W[MS + nn + c, j] + W[MS + 2 * nn + c, j]
-        )
-        for k in range(n):
-            W[M + (2 + k) * nn + c, j] = W[MS + (3 + k) * nn + c, j]
-    friction(W, j, nu, g, n, h)
+    mass_matrix(W, j, q, g, n, f, M)
+    generalised_force(W, j, q, nu, -1, g, n, f, s, h)
 
 
 @kernel
@@ -349,32 +476,10 @@ def task(W, j, q, nu, g, n, f, p, J, drift):
             pE0 - W[jf + F_O, j], pE1 - W[jf + F_O + 1, j], pE2 - W[jf + F_O + 2, j],
         )  # fmt: skip
         W[J + 2 + k, j], W[J + nn + 2 + k, j], W[J + 2 * nn + 2 + k, j] = c0, c1, c2
-    # drift: outward velocities and accelerations with q_ddot = S_dot nu
-    wp0, wp1, wp2 = 0.0, 0.0, w
-    ap0, ap1, ap2 = 0.0, 0.0, 0.0
-    lp0 = -st * w * v - d * ct * w * w
-    lp1 = ct * w * v - d * st * w * w
-    lp2 = 0.0
-    op0, op1, op2 = W[q, j], W[q + 1, j], 0.0
-    for k in range(n):
-        jf = f + F_HEAD + F_STRIDE * k
-        o0, o1, o2 = W[jf + F_O, j], W[jf + F_O + 1, j], W[jf + F_O + 2, j]
-        r0, r1, r2 = o0 - op0, o1 - op1, o2 - op2
-        x0, x1, x2 = _cross(ap0, ap1, ap2, r0, r1, r2)
-        y0, y1, y2 = _cross(wp0, wp1, wp2, r0, r1, r2)
-        y0, y1, y2 = _cross(wp0, wp1, wp2, y0, y1, y2)
-        lp0, lp1, lp2 = lp0 + x0 + y0, lp1 + x1 + y1, lp2 + x2 + y2
-        qj = W[nu + 2 + k, j]
-        wz0, wz1, wz2 = W[jf + F_Z, j] * qj, W[jf + F_Z + 1, j] * qj, W[jf + F_Z + 2, j] * qj
-        x0, x1, x2 = _cross(wp0, wp1, wp2, wz0, wz1, wz2)
-        ap0, ap1, ap2 = ap0 + x0, ap1 + x1, ap2 + x2
-        wp0, wp1, wp2 = wp0 + wz0, wp1 + wz1, wp2 + wz2
-        op0, op1, op2 = o0, o1, o2
-    r0, r1, r2 = pE0 - op0, pE1 - op1, pE2 - op2
-    x0, x1, x2 = _cross(ap0, ap1, ap2, r0, r1, r2)
-    y0, y1, y2 = _cross(wp0, wp1, wp2, r0, r1, r2)
-    y0, y1, y2 = _cross(wp0, wp1, wp2, y0, y1, y2)
-    W[drift, j], W[drift + 1, j], W[drift + 2, j] = lp0 + x0 + y0, lp1 + x1 + y1, lp2 + x2 + y2
+    # drift: the end effector's acceleration at q_dot = S nu, q_ddot = S_dot nu
+    m = outward(W, j, q, f, n, w, -st * w * v - d * ct * w * w, ct * w * v - d * st * w * w,
+                0.0, 0.0, nu + 2, -1, -1)  # fmt: skip
+    W[drift, j], W[drift + 1, j], W[drift + 2, j] = _tip_acceleration(W, j, f, n, m)
 
 
 @kernel
@@ -518,28 +623,6 @@ def ee_acceleration(W, j, q, f, g, n, qd, qdd, out):
     :math:`a + \alpha\times r + \omega\times(\omega\times r)`. With ``qd = S nu`` and
     ``qdd = S_dot nu`` it is the drift ``Jdot nu`` of :func:`task`. Needs :func:`frames`.
     """
-    wp0, wp1, wp2 = 0.0, 0.0, W[qd + 2, j]
-    ap0, ap1, ap2 = 0.0, 0.0, W[qdd + 2, j]
-    lp0, lp1, lp2 = W[qdd, j], W[qdd + 1, j], 0.0
-    op0, op1, op2 = W[q, j], W[q + 1, j], 0.0
-    for k in range(n):
-        jf = f + F_HEAD + F_STRIDE * k
-        o0, o1, o2 = W[jf + F_O, j], W[jf + F_O + 1, j], W[jf + F_O + 2, j]
-        r0, r1, r2 = o0 - op0, o1 - op1, o2 - op2
-        x0, x1, x2 = _cross(ap0, ap1, ap2, r0, r1, r2)
-        y0, y1, y2 = _cross(wp0, wp1, wp2, r0, r1, r2)
-        y0, y1, y2 = _cross(wp0, wp1, wp2, y0, y1, y2)
-        lp0, lp1, lp2 = lp0 + x0 + y0, lp1 + x1 + y1, lp2 + x2 + y2
-        qj, qjj = W[qd + 3 + k, j], W[qdd + 3 + k, j]
-        z0, z1, z2 = W[jf + F_Z, j], W[jf + F_Z + 1, j], W[jf + F_Z + 2, j]
-        wz0, wz1, wz2 = z0 * qj, z1 * qj, z2 * qj
-        x0, x1, x2 = _cross(wp0, wp1, wp2, wz0, wz1, wz2)
-        ap0, ap1, ap2 = ap0 + z0 * qjj + x0, ap1 + z1 * qjj + x1, ap2 + z2 * qjj + x2
-        wp0, wp1, wp2 = wp0 + wz0, wp1 + wz1, wp2 + wz2
-        op0, op1, op2 = o0, o1, o2
-    pe = f + F_HEAD + F_STRIDE * n
-    r0, r1, r2 = W[pe, j] - op0, W[pe + 1, j] - op1, W[pe + 2, j] - op2
-    x0, x1, x2 = _cross(ap0, ap1, ap2, r0, r1, r2)
-    y0, y1, y2 = _cross(wp0, wp1, wp2, r0, r1, r2)
-    y0, y1, y2 = _cross(wp0, wp1, wp2, y0, y1, y2)
-    W[out, j], W[out + 1, j], W[out + 2, j] = lp0 + x0 + y0, lp1 + x1 + y1, lp2 + x2 + y2
+    m = outward(W, j, q, f, n, W[qd + 2, j], W[qdd, j], W[qdd + 1, j], 0.0, W[qdd + 2, j],
+                qd + 3, qdd + 3, -1)  # fmt: skip
+    W[out, j], W[out + 1, j], W[out + 2, j] = _tip_acceleration(W, j, f, n, m)

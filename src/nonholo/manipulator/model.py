@@ -633,16 +633,19 @@ class MobileManipulator:
         return emit
 
     def compile_inverse_dynamics(self, b: Builder) -> Any:
-        """Compiled twin of :meth:`inverse_dynamics`: ``emit(q, nu, nu_dot, out)`` (n_nu rows)."""
-        nn = self.n_nu
-        dynamics = self.compile_reduced_dynamics(b)
+        r"""Compiled twin of :meth:`inverse_dynamics`: ``emit(q, nu, nu_dot, out)`` (n_nu rows).
+
+        :math:`\tilde M\dot\nu + \tilde b` by one Newton–Euler pass at
+        :math:`(\tilde S\nu, \tilde S\dot\nu + \dot{\tilde S}\nu)` (no mass matrix).
+        """
+        g, n = self.pack(b), self.n_joints
+        f = b.scratch(_kernel.frames_rows(n))
+        s, u = b.scratch(_kernel.reduced_rows(n)), b.scratch(self.n_nu)
         torques = self.compile_torques_for(b)
-        M, h, u = b.scratch(nn * nn), b.scratch(nn), b.scratch(nn)
 
         def emit(q: Any, nu: Any, nu_dot: Any, out: Any) -> None:
-            dynamics(q, nu, M, h)
-            b.call(_kernel.matvec, M, nu_dot, nn, nn, u)
-            b.call(_kernel.add, u, h, nn, u)
+            b.call(_kernel.frames, q, g, n, f)
+            b.call(_kernel.generalised_force, q, nu, nu_dot, g, n, f, s, u)
             torques(u, out)
 
         return emit
