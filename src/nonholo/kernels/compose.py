@@ -171,30 +171,56 @@ def _function(name: str, args: str, lines: list[str], rows: int, width: int) -> 
     )
 
 
+#: Blocks of more rows than this are written as a loop over their rows, not row by row: a
+#: controller with hundreds of states (a neural law's weights) otherwise made the generated
+#: loop thousands of lines long, and its first compilation take minutes.
+UNROLL_ROWS = 32
+
+
+def _per_row(n: int, line: Callable[[Callable[[int], str]], list[str]]) -> list[str]:
+    """Robot j's statements ``line(r)`` for each row offset ``a < n`` of a block.
+
+    ``line`` receives ``r``, which writes row ``base + a``: the literal row while the block
+    has at most :data:`UNROLL_ROWS` rows (one statement per row), else ``base + a`` inside
+    ``for a in range(n)``.
+    """
+    if n <= UNROLL_ROWS:
+        return [stmt for a in range(n) for stmt in line(lambda base, a=a: str(base + a))]
+    return [f"for a in range({n}):", *("    " + stmt for stmt in line(lambda base: f"{base} + a"))]
+
+
+def _copy_rows(n: int, src: int, dst: int) -> list[str]:
+    """``W[dst + a, j] = W[src + a, j]`` for ``a < n`` (:func:`_per_row`)."""
+    return _per_row(n, lambda r: [f"W[{r(dst)}, j] = W[{r(src)}, j]"])
+
+
 def _rk4_update(s: int, nx: int, RX: int, RY: int, RK1: int, RS: int, RK: int) -> list[str]:
     """Robot j's RK4 bookkeeping after stage s's rate (in RK): the one RK4 of the core.
 
     As ``simulate._rk4``: k1 kept, k2 + k3 summed, the next stage state ``x + h k``, and at the
     fourth stage ``x + h6 (k1 + 2 (k2 + k3) + k4)``.
     """
-    lines = []
-    for a in range(nx):
+
+    def line(r: Callable[[int], str]) -> list[str]:
+        lines = []
         if s == 1:
-            lines.append(f"W[{RK1 + a}, j] = W[{RK + a}, j]")
+            lines.append(f"W[{r(RK1)}, j] = W[{r(RK)}, j]")
         elif s == 2:
-            lines.append(f"W[{RS + a}, j] = W[{RK + a}, j]")
+            lines.append(f"W[{r(RS)}, j] = W[{r(RK)}, j]")
         elif s == 3:
-            lines.append(f"W[{RS + a}, j] = W[{RS + a}, j] + W[{RK + a}, j]")
+            lines.append(f"W[{r(RS)}, j] = W[{r(RS)}, j] + W[{r(RK)}, j]")
         if s < 3:
-            lines.append(f"W[{RY + a}, j] = W[{RX + a}, j] + h2 * W[{RK + a}, j]")
+            lines.append(f"W[{r(RY)}, j] = W[{r(RX)}, j] + h2 * W[{r(RK)}, j]")
         elif s == 3:
-            lines.append(f"W[{RY + a}, j] = W[{RX + a}, j] + dt * W[{RK + a}, j]")
+            lines.append(f"W[{r(RY)}, j] = W[{r(RX)}, j] + dt * W[{r(RK)}, j]")
         else:
             lines.append(
-                f"W[{RX + a}, j] = W[{RX + a}, j] + h6 * "
-                f"(W[{RK1 + a}, j] + 2.0 * W[{RS + a}, j] + W[{RK + a}, j])"
+                f"W[{r(RX)}, j] = W[{r(RX)}, j] + h6 * "
+                f"(W[{r(RK1)}, j] + 2.0 * W[{r(RS)}, j] + W[{r(RK)}, j])"
             )
-    return lines
+        return lines
+
+    return _per_row(nx, line)
 
 
 def compose(
@@ -264,7 +290,7 @@ def compose(
     emit_rate = make_rate(b)
     emit_control = make_control(b)
     b.take()
-    zdot = [f"W[{RK + plant_nx + a}, j] = W[{RUS + zdot_row + a}, j]" for a in range(nz)]
+    zdot = _copy_rows(nz, RUS + zdot_row, RK + plant_nx)
     emit_control("t", RY, RR, RUS)
     control_lines = b.take()
     emit_rate("t", RY, RUS, RK)
@@ -280,7 +306,7 @@ def compose(
         lines = []
         if s == 1:
             lines += [f"for j in range({width}):"]
-            lines += [f"    W[{RY + a}, j] = W[{RX + a}, j]" for a in range(nx)]
+            lines += ["    " + line for line in _copy_rows(nx, RX, RY)]
         if s != 3:  # stage 3 reads stage 2's reference, at the same time
             lines.append(f"load_reference(W, m, ref_tab, ref_idx, lo, r + {(0, 1, 1, 2)[s - 1]})")
             if b.time_terms:
@@ -291,7 +317,7 @@ def compose(
             lines.append(f"stage_r(Wf, {t}, arrays)")
         update = []
         if every_stage and s == 1:
-            update += [f"W[{RU + a}, j] = W[{RUS + a}, j]" for a in range(nu)]
+            update += _copy_rows(nu, RUS, RU)
         update += _rk4_update(s, nx, RX, RY, RK1, RS, RK)
         return [*lines, f"for j in range({width}):", *("    " + line for line in update)]
 
@@ -308,14 +334,14 @@ def compose(
         )
     # the law at the final time (its rate, into RK, is not used)
     final_control = [f"for j in range({width}):"]
-    final_control += [f"    W[{RY + a}, j] = W[{RX + a}, j]" for a in range(nx)]
+    final_control += ["    " + line for line in _copy_rows(nx, RX, RY)]
     final_control += [
         "load_reference(W, m, ref_tab, ref_idx, lo, 2 * n_steps)",
         *(["load_time(W, m, time_tab, time_idx, lo, 2 * n_steps)"] if b.time_terms else []),
         "stage_cr(Wf, t_end, arrays)",
         f"for j in range({width}):",
     ]
-    final_control += [f"    W[{RU + a}, j] = W[{RUS + a}, j]" for a in range(nu)]
+    final_control += ["    " + line for line in _copy_rows(nu, RUS, RU)]
     prow, P = b.param_table()
     source = _TEMPLATE.format(
         load_reference=_LOAD_REFERENCE.format(ref_rows=ref_rows, width=width, RR=RR)
@@ -376,7 +402,7 @@ def compose_sampled(
     emit_control("t", RM, RR, RU)
     control_lines = b.take()
     emit_rate("t", RY, RUP, RK)
-    zdot = [f"W[{RK + plant_nx + a}, j] = W[{RUP + zdot_row + a}, j]" for a in range(nz)]
+    zdot = _copy_rows(nz, RUP + zdot_row, RK + plant_nx)
     rate_lines = b.take() + zdot
     rows = b.next_row
     functions = _function("stage_c", "t", control_lines, rows, width)

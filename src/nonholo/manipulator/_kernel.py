@@ -345,30 +345,24 @@ def mass_matrix(W, j, q, g, n, f, M):
     px, py = W[q, j], W[q + 1, j]
     mc, h0, h1, h2 = 0.0, 0.0, 0.0, 0.0
     K00, K01, K02, K11, K12, K22 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    for k in range(n - 1, -1, -1):
-        jf = f + F_HEAD + F_STRIDE * k
-        m = W[g + G_STRIDE * k + G_MASS, j]
-        r0, r1, r2 = W[jf + F_C, j] - px, W[jf + F_C + 1, j] - py, W[jf + F_C + 2, j]
-        I = jf + F_I  # noqa: E741
-        rr = r0 * r0 + r1 * r1 + r2 * r2
-        mc += m
-        h0, h1, h2 = h0 + m * r0, h1 + m * r1, h2 + m * r2
-        K00 += W[I, j] + m * (rr - r0 * r0)
-        K01 += W[I + 1, j] - m * (r0 * r1)
-        K02 += W[I + 2, j] - m * (r0 * r2)
-        K11 += W[I + 4, j] + m * (rr - r1 * r1)
-        K12 += W[I + 5, j] - m * (r1 * r2)
-        K22 += W[I + 8, j] + m * (rr - r2 * r2)
-        b = 2 + k
-        x = _motion(W, j, f, b, ct, st, d, px, py)
-        for a in range(b + 1):
-            u = _motion(W, j, f, a, ct, st, d, px, py)
-            val = _inner(mc, h0, h1, h2, K00, K01, K02, K11, K12, K22, u, x)
-            W[M + a * nn + b, j] = val
-            W[M + b * nn + a, j] = val
-    mc += W[t + T_MB, j]
-    K22 += W[t + T_IB, j]
-    for b in range(2):
+    for b in range(nn - 1, -1, -1):  # the joints outward-in, then the base's w and v
+        if b >= 2:  # link b - 2 joins the composite body
+            jf = f + F_HEAD + F_STRIDE * (b - 2)
+            m = W[g + G_STRIDE * (b - 2) + G_MASS, j]
+            r0, r1, r2 = W[jf + F_C, j] - px, W[jf + F_C + 1, j] - py, W[jf + F_C + 2, j]
+            I = jf + F_I  # noqa: E741
+            rr = r0 * r0 + r1 * r1 + r2 * r2
+            mc += m
+            h0, h1, h2 = h0 + m * r0, h1 + m * r1, h2 + m * r2
+            K00 += W[I, j] + m * (rr - r0 * r0)
+            K01 += W[I + 1, j] - m * (r0 * r1)
+            K02 += W[I + 2, j] - m * (r0 * r2)
+            K11 += W[I + 4, j] + m * (rr - r1 * r1)
+            K12 += W[I + 5, j] - m * (r1 * r2)
+            K22 += W[I + 8, j] + m * (rr - r2 * r2)
+        elif b == 1:  # then the platform
+            mc += W[t + T_MB, j]
+            K22 += W[t + T_IB, j]
         x = _motion(W, j, f, b, ct, st, d, px, py)
         for a in range(b + 1):
             u = _motion(W, j, f, a, ct, st, d, px, py)

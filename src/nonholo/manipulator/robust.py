@@ -119,7 +119,8 @@ from nonholo.manipulator._kernel import (
     T_RHO,
     T_ROWS,
     T_WC,
-    rnea,
+    inward,
+    outward,
 )
 from nonholo.manipulator.arm import PlanarArm
 from nonholo.manipulator.controllers import _gain, _mv, _nonneg
@@ -707,8 +708,8 @@ class _Bounded(ComputedTorque):
         r.rho = rho
 
         def bound(x: int) -> None:
-            b.call(_regressor, x, x + nq, r.g, r.f, n, r.gu, r.fu, r.rs, r.qp, r.qm, r.acc,
-                   r.zero, r.r1, r.r2, r.Y)  # fmt: skip
+            b.call(_regressor, x, x + nq, r.g, r.f, n, r.gu, r.fu, r.rs, r.rs2, r.qp, r.qm,
+                   r.acc, r.r1, r.r2, r.Y)  # fmt: skip
             b.call(_bound, r.Y, c, nn, P, rho)
 
         return bound
@@ -869,9 +870,23 @@ class AdaptiveWholeBody(ComputedTorque):
     so :math:`s \in L_2 \cap L_\infty`, :math:`\hat\theta` bounded, and :math:`s \to 0`
     (Barbalat's lemma; :math:`\dot s` bounded while the arm stays away from its singularities).
     :math:`\dot V = -s^TK_Ds` is tested pointwise at random states and estimates of an
-    admissible plant. If :math:`Y` along the motion is persistently exciting,
-    :math:`\int_t^{t+T_0}Y^TY \ge \beta I`, :math:`\hat\theta \to \theta` (not yet shown: in
-    2-4 s runs of the shipped circle the estimates had not converged). A disturbance
+    admissible plant.
+
+    Convergence of the estimates (persistent excitation). On a planar arm the parameters are
+    not all identifiable: a mass at joint k + 1 is link k's mass, first moment :math:`l_k` and
+    inertia :math:`l_k^2`, so :math:`Yn_k = 0` along every motion for
+    :math:`n_k = e_{m_k} + l_ke_{h_k} + l_k^2e_{J_k} - e_{m_{k+1}}` (k < n - 1), and
+    :math:`n_k^T\Gamma^{-1}\hat\theta` stays constant (:math:`\dot{\hat\theta} = \Gamma Y^Ts`).
+    The PE condition is therefore stated on the complement :math:`\mathcal N^\perp` of these
+    directions: if there are :math:`T_0, \beta > 0` with
+    :math:`x^T\int_t^{t+T_0}Y^TY\,d\tau\,x \ge \beta|x|^2` for every :math:`x \in
+    \mathcal N^\perp` and every t (with :math:`s` and the reference bounded), then
+    :math:`\hat\theta \to \theta^* = \theta + \sum_k\alpha_kn_k`, the :math:`\alpha_k` fixed
+    by the invariants at :math:`\hat\theta(0)` (Slotine and Li 1987, Sec. 4; Sastry and Bodson,
+    *Adaptive Control*, 1989, Thm 2.5.1 for the exponential convergence of the gradient law).
+    Tested on a figure eight of the platform with the end effector at a fixed world offset
+    (``tests/manipulator/test_robust_compiled.py``): the invariant, the PE bound on the run,
+    and the distance to :math:`\theta^*` more than halved in 60 s. A disturbance
     breaks :math:`\dot V \le 0` (no projection or leakage here: parameter drift is possible
     under disturbances; the robust laws cover that case).
 
@@ -934,8 +949,8 @@ class AdaptiveWholeBody(ComputedTorque):
         def emit(t: str, x: int, ref: int, out: int) -> None:
             command(t, x, ref)
             b.call(_polar, x, x + nq, r.nuc, r.nucd, r.g, n, r.qp, r.qm, r.acc)
-            b.call(_regressor, x, x + nq, r.g, r.f, n, r.gu, r.fu, r.rs, r.qp, r.qm, r.acc,
-                   r.zero, r.r1, r.r2, r.Y)  # fmt: skip
+            b.call(_regressor, x, x + nq, r.g, r.f, n, r.gu, r.fu, r.rs, r.rs2, r.qp, r.qm,
+                   r.acc, r.r1, r.r2, r.Y)  # fmt: skip
             b.call(_adaptive_law, r.Y, x + nq + nn, r.prm + 1, r.s, gam, nn, P, r.u, out + 2 * nn)
             b.call(K.torques_for, r.u, r.g, n, out)
             b.call(K.copy, r.nuc, out + nn, nn)
@@ -1128,6 +1143,7 @@ class _Rows:
         n = self.n
         self.gu = b.scratch(K.geometry_rows(n))
         self.fu = b.scratch(K.frames_rows(n))
+        self.rs2 = b.scratch(9 * n)  # the link motion of the second polarised pass
         self.Y = b.scratch((2 + n) * (4 + 3 * n))
 
 
@@ -1242,13 +1258,15 @@ def _project(W, j, q, r1, r2, g, n, out):
 
 
 @kernel(inline="never")
-def _regressor(W, j, q, nu, g, f, n, gu, fu, rs, qp, qm, acc, zero, r1, r2, Y):
+def _regressor(W, j, q, nu, g, f, n, gu, fu, rs, rs2, qp, qm, acc, r1, r2, Y):
     r"""The regressor :math:`Y` (2 + n rows of 4 + 3n, row-major) at the polarised rows of :func:`_polar`.
 
-    Column by column the passivity torque of a chain of unit bodies (:func:`regressor`): the
-    geometry and frames are copied to ``gu``, ``fu``, every body emptied, the column's unit
-    body set, and two Newton-Euler passes run (no gravity: a planar arm's does no work); then
-    the first-moment columns' correction and the wheels' unit friction columns.
+    Column by column the passivity torque of a chain of unit bodies (:func:`regressor`). The
+    link motion does not depend on the bodies: the two polarised outward passes run once (no
+    gravity: a planar arm's does no work), into ``rs`` and ``rs2``. Then per column the
+    geometry and frames copied to ``gu``, ``fu`` have every body emptied and the column's unit
+    body set, and two inward passes give its forces; then the first-moment columns' correction
+    and the wheels' unit friction columns.
     """
     nn, P = n + 2, 2 + 3 * n
     ncol = P + 2
@@ -1261,6 +1279,9 @@ def _regressor(W, j, q, nu, g, f, n, gu, fu, rs, qp, qm, acc, zero, r1, r2, Y):
     tu = gu + G_STRIDE * n
     d = W[t + T_D, j]
     ct, st = sincos(W[q + 2, j])
+    ax, ay, alz = W[acc, j], W[acc + 1, j], W[acc + 2, j]
+    outward(W, j, q, f, n, W[qp + 2, j], ax, ay, 0.0, alz, qp + 3, acc + 3, rs)
+    outward(W, j, q, f, n, W[qm + 2, j], 0.0, 0.0, 0.0, 0.0, qm + 3, -1, rs2)
     for col in range(P):
         W[tu + T_MB, j] = 1.0 if col == 0 else 0.0
         W[tu + T_IB, j] = 1.0 if col == 1 else 0.0
@@ -1276,8 +1297,8 @@ def _regressor(W, j, q, nu, g, f, n, gu, fu, rs, qp, qm, acc, zero, r1, r2, Y):
                 for c in range(3):
                     zz = W[jf + F_Z + a, j] * W[jf + F_Z + c, j] if kind == 2 else 0.0
                     W[jf + F_I + 3 * a + c, j] = zz
-        rnea(W, j, q, fu, gu, n, qp, acc, 0.0, rs, r1)
-        rnea(W, j, q, fu, gu, n, qm, zero, 0.0, rs, r2)
+        inward(W, j, q, fu, gu, n, ax, ay, alz, rs, r1)
+        inward(W, j, q, fu, gu, n, 0.0, 0.0, 0.0, rs2, r2)
         d0, d1, d2 = W[r1, j] - W[r2, j], W[r1 + 1, j] - W[r2 + 1, j], W[r1 + 2, j] - W[r2 + 2, j]
         W[Y + col, j] = ct * d0 + st * d1
         W[Y + ncol + col, j] = -d * st * d0 + d * ct * d1 + d2
