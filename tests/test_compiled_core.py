@@ -279,3 +279,20 @@ def test_default_uses_the_compiled_core() -> None:
     plant = nh.Platform(PAPER)
     res = nh.simulate(plant, _backstepping(plant), CIRCLE, (0.0, 0.0, 0.0), t_final=0.1, dt=1e-2)
     assert res.info["kernel"] == "compiled"
+
+
+def test_a_module_of_kernels_imported_after_the_first_compilation_compiles(tmp_path, monkeypatch):
+    # Its kernels are marked while the module is still being imported: the one being marked
+    # is not yet a global of it (this raised AttributeError when a manipulator scenario was
+    # loaded after a platform run). Each becomes a dispatcher, and one calls the other.
+    jit.ensure_compiled()
+    (tmp_path / "late_kernels.py").write_text(
+        "from nonholo.kernels.jit import kernel\n\n"
+        "@kernel\ndef late_square(x):\n    return x * x\n\n"
+        "@kernel(inline='never')\ndef late_sum(x, y):\n    return late_square(x) + y\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import late_kernels
+
+    assert hasattr(late_kernels.late_sum, "py_func")  # a numba dispatcher
+    assert late_kernels.late_sum(3.0, 1.0) == 10.0

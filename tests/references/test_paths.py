@@ -320,3 +320,26 @@ def test_bad_inputs_raise_value_error_naming_the_field(factory, kwargs, field):
 def test_projection_refuses_points_that_are_not_2d():
     with pytest.raises(ValueError, match=r"^p = "):
         LinePath().project(np.zeros(3))
+
+
+def test_compiled_warm_started_projection_keeps_the_global_nearest_point():
+    # The compiled frenet first refines near its hint (a fresh table: the spline's start),
+    # and keeps that local minimum only when no other piece can be nearer. On the hairpin,
+    # points just above the start have a local minimum on the lower branch inside the hint's
+    # window: at y = 0.2 it is the nearest point, at y = 0.7 the upper branch (0.3 m) beats
+    # it, and a certificate that trusted the window would return the lower branch.
+    from nonholo.kernels import compose
+
+    x = (0.0, 2.0, 4.0, 6.0, 7.0, 6.0, 4.0, 2.0, 0.0)
+    hairpin = SplinePath(list(zip(x, (0, 0, 0, 0, 0.5, 1, 1, 1, 1), strict=True)))
+    q = np.array([[0.05, 0.2, 0.1], [0.06, 0.15, -0.2], [0.05, 0.7, 0.0], [0.06, 0.65, 0.3]])
+    s, y, te, g = hairpin.frenet(q[:, :2], q[:, 2])
+    assert np.all(y[:2] > 0) and np.all(y[2:] > 0.25)  # lower branch, then the upper one
+    run = compose.evaluator(
+        len(q), 3, 5, lambda b: (lambda e: lambda t, xr, ref, out: e(xr, out))(
+            hairpin.compile_frenet(b)
+        )
+    )
+    got = run(0.0, q, np.zeros((len(q), 9)))
+    want = np.column_stack([s, y, te, g.curvature, g.curvature_rate])
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)

@@ -59,7 +59,7 @@ def kernel(fn: Callable[..., Any] | None = None, **options: Any) -> Any:
         _MARKED.append((f.__module__, f.__name__))
         _OPTIONS.setdefault(f.__module__, {})[f.__name__] = options
         if _NUMBA is not None:  # marked after the first compilation: compile it now
-            _compile_new()
+            _compile_new(f)
             return _DISPATCHERS.get(f, f)
         return f
 
@@ -116,7 +116,12 @@ def _import_numba() -> Any:
     return _NUMBA
 
 
-def _compile_new() -> None:
+def _compile_new(marking: Callable[..., Any] | None = None) -> None:
+    """Make a dispatcher of every marked function that has none yet.
+
+    ``marking`` is a function being marked while its module is still being imported (after the
+    first compilation): it is not yet a global of its module, so it is passed as is.
+    """
     global _SEEN
     if _SEEN == len(_MARKED):
         return
@@ -125,8 +130,10 @@ def _compile_new() -> None:
     for module_name, names in _OPTIONS.items():
         module = sys.modules[module_name]
         for name, options in names.items():
-            plain = getattr(module, name)
-            if plain in _DISPATCHERS.values():
+            plain = getattr(module, name, None)
+            if plain is None and marking is not None and marking.__module__ == module_name:
+                plain = marking if marking.__name__ == name else None
+            if plain is None or plain in _DISPATCHERS.values():
                 continue
             if plain not in _DISPATCHERS:
                 jit = {"error_model": "numpy", "fastmath": False, "inline": "always", **options}

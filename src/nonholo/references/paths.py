@@ -61,6 +61,7 @@ _SUB_PER_CHORD = 64  # arc-length table and search grid: sub-intervals per waypo
 _N_CANDIDATES = 3  # grid local minima refined per point in the global search
 _MAX_ITER = 60
 _BLOCK = 2_000_000  # points x grid entries per distance block (memory of the global search)
+_CERT_NODES = 16  # grid pieces per bounding disc of the compiled warm-started projection
 
 
 def _scalar(name: str, value: Any) -> float:
@@ -391,7 +392,7 @@ class _ArcTable:
     arrays for per-robot parameters.
     """
 
-    __slots__ = ("T", "T0", "TL", "p", "p0", "pL", "ref", "s", "t", "th0", "thL")
+    __slots__ = ("T", "T0", "TL", "discs", "half", "p", "p0", "pL", "ref", "s", "t", "th0", "thL")
 
     def __init__(
         self,
@@ -410,6 +411,31 @@ class _ArcTable:
         self.p0, self.pL = end_points
         self.th0, self.thL = (float(a) for a in end_headings)
         self.T0, self.TL = end_tangents
+        self.half, self.discs = _bounding_discs(p, s)
+
+
+def _bounding_discs(p: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of the curve between grid nodes, for the compiled projection's certificate.
+
+    Every point of the piece between nodes i and i+1 lies within ``half[i] = (s_{i+1} - s_i)
+    / 2`` of one of the two nodes (its arc distance to the nearer one, which bounds the
+    straight distance). So the pieces of block b (nodes ``16 b .. 16 b + 16``) lie in the disc
+    ``discs[b] = (cx, cy, r)`` centred at the block's node mean, of radius the farthest node
+    plus the largest half piece (plus a rounding margin).
+    """
+    half = 0.5 * np.diff(s)
+    G = p.shape[0]
+    nb = -(-(G - 1) // _CERT_NODES)
+    discs = np.empty((nb, 3))
+    for b in range(nb):
+        lo, hi = b * _CERT_NODES, min((b + 1) * _CERT_NODES, G - 1)
+        nodes = p[lo : hi + 1]
+        c = nodes.mean(axis=0)
+        r = np.sqrt(np.max(np.sum((nodes - c) ** 2, axis=1))) + np.max(half[lo:hi])
+        discs[b] = (c[0], c[1], r * (1.0 + 1e-9) + 1e-12)
+    half.setflags(write=False)
+    discs.setflags(write=False)
+    return half, discs.ravel()
 
 
 @dataclass(frozen=True)
@@ -689,13 +715,20 @@ class SplinePath(Path):
         """Compiled twin of :meth:`frenet` without ``s_guess`` (the global search of
         :meth:`project`, then :meth:`closest`): ``emit(pose, out)`` as
         :meth:`LinePath.compile_frenet`. The tables are shared arrays (:func:`_spline_frenet`).
+
+        Warm-started: a scratch row keeps the robot's last spline parameter, the closest point
+        is first sought near it, and the grid's full scan runs only when that local minimum
+        is not certified to be the nearest point (:func:`_spline_certified`); the hint changes
+        the work, not the result.
         """
         tab = self._tab
         names = (b.array(tab.t), b.array(tab.s), b.array(tab.p[:, 0]), b.array(tab.p[:, 1]))
-        names += (*tab.ref.spline_arrays(b), self._ends(b))
+        names += (*tab.ref.spline_arrays(b), self._ends(b), b.array(tab.half))
+        names += (b.array(tab.discs),)
+        hint = b.scratch(1)
 
         def emit(pose: int, out: int) -> None:
-            b.call(_spline_frenet, pose, out, *names)
+            b.call(_spline_frenet, pose, out, hint, *names)
 
         return emit
 
@@ -1021,15 +1054,10 @@ def _spline_refine(Px, Py, t0, lo, hi, T, breaks, coef):
 
 
 @kernel
-def _spline_frenet(W, j, pose, out, t_tab, s_tab, px, py, breaks, coef, hgrid, hval, ends):
-    """``SplinePath.frenet`` of robot j without a guess: ``_global``, then ``closest``.
-
-    The grid's (at most) three smallest local minima of the distance are refined, the nearest
-    wins against the straight extensions (ends: T, length, p0, pL, T0, TL, th0, thL).
-    """
-    Px, Py = W[pose, j], W[pose + 1, j]
+def _spline_scan(Px, Py, t_tab, px, py, T, breaks, coef):
+    """``SplinePath._global``'s spline part for one point: ``(t, d)`` of the nearest refined
+    candidate among the grid's (at most) three smallest local minima of the distance."""
     G = t_tab.shape[0]
-    T, L = ends[0], ends[1]
     # the grid's local minima of the distance (pad inf at both ends), three smallest
     i0 = i1 = i2 = -1
     d0 = d1 = d2 = np.inf
@@ -1057,6 +1085,71 @@ def _spline_frenet(W, j, pose, out, t_tab, s_tab, px, py, breaks, coef, hgrid, h
         d = (x - Px) ** 2 + (y - Py) ** 2
         if d < d_best:
             t_best, d_best = t_v, d
+    return t_best, d_best
+
+
+@kernel
+def _spline_certified(Px, Py, d_loc, lo, hi, px, py, half, discs):
+    """Whether no piece of the curve outside grid nodes ``lo..hi`` comes within ``sqrt(d_loc)``
+    of P: then a local minimum inside them at that distance is the nearest point.
+
+    A piece's distance is at least the nearer node's minus its half length, and a block's at
+    least the distance to its disc minus the radius (:func:`_bounding_discs`); a block whose
+    disc is too near is checked piece by piece. Strict inequalities: a tie is not certified.
+    """
+    r = math.sqrt(d_loc)
+    for b in range(discs.shape[0] // 3):
+        reach = r + discs[3 * b + 2]  # compared squared: no square root per disc
+        if (Px - discs[3 * b]) ** 2 + (Py - discs[3 * b + 1]) ** 2 > reach * reach:
+            continue
+        first = b * _CERT_NODES
+        last = min(first + _CERT_NODES, px.shape[0] - 1)
+        for i in range(first, last):
+            if lo <= i < hi:  # the local search's own pieces
+                continue
+            reach = r + half[i] * (1.0 + 1e-9) + 1e-12
+            reach *= reach
+            near = min((Px - px[i]) ** 2 + (Py - py[i]) ** 2,
+                       (Px - px[i + 1]) ** 2 + (Py - py[i + 1]) ** 2)  # fmt: skip
+            if not (near > reach):
+                return False
+    return True
+
+
+@kernel
+def _spline_frenet(
+    W, j, pose, out, hint, t_tab, s_tab, px, py, breaks, coef, hgrid, hval, ends, half, discs
+):
+    """``SplinePath.frenet`` of robot j without a guess: ``_global``, then ``closest``.
+
+    The grid's (at most) three smallest local minima of the distance are refined, the nearest
+    wins against the straight extensions (ends: T, length, p0, pL, T0, TL, th0, thL). Warm
+    start: the safeguarded Newton first runs within two grid cells of the spline parameter in
+    row ``hint`` (the robot's previous projection, as ``SplinePath._local``); a minimum inside
+    that window which :func:`_spline_certified` shows no other piece can beat is the scan's
+    result, and the full scan runs otherwise. The hint row then keeps this projection's
+    parameter.
+    """
+    Px, Py = W[pose, j], W[pose + 1, j]
+    G = t_tab.shape[0]
+    T, L = ends[0], ends[1]
+    t_best, d_best = 0.0, np.inf
+    scan = True
+    tg = W[hint, j]
+    if 0.0 <= tg <= T:
+        k = min(max(_bisect_right(t_tab, tg) - 1, 0), G - 2)
+        lo, hi = max(k - 2, 0), min(k + 3, G - 1)
+        t_lo, t_hi = t_tab[lo], t_tab[hi]
+        t_v = _spline_refine(Px, Py, tg, t_lo, t_hi, T, breaks, coef)
+        span = t_hi - t_lo
+        if (t_v > t_lo + 1e-9 * span) & (t_v < t_hi - 1e-9 * span):
+            x, y, _, _, _, _, _, _ = _spline_derivatives(t_v, breaks, coef)
+            d = (x - Px) ** 2 + (y - Py) ** 2
+            if _spline_certified(Px, Py, d, lo, hi, px, py, half, discs):
+                t_best, d_best, scan = t_v, d, False
+    if scan:
+        t_best, d_best = _spline_scan(Px, Py, t_tab, px, py, T, breaks, coef)
+    W[hint, j] = t_best
     s_best = _spline_arc(t_best, t_tab, s_tab, breaks, coef)
     # the straight extensions before the start and after the end
     p0x, p0y, pLx, pLy = ends[2], ends[3], ends[4], ends[5]
