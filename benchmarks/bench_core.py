@@ -92,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     reps = 3 if args.quick else 5
     import nonholo as nh
     from nonholo import compare as cmp
+    from nonholo.exceptions import ScenarioError
     from nonholo.scenario import load_scenario
 
     rows: list[dict[str, Any]] = []
@@ -124,7 +125,11 @@ def main(argv: list[str] | None = None) -> int:
 
     # 3. every shipped platform scenario, as shipped
     for path in sorted((ROOT / "scenarios").glob("*.toml")):
-        sc = load_scenario(path)
+        try:
+            sc = load_scenario(path)
+        except ScenarioError as exc:  # a study file (mm_robust.toml), not one scenario
+            print(f"{path.name}: not a scenario ({exc}); skipped", flush=True)
+            continue
         if not isinstance(sc.plant, nh.Platform | nh.KinematicPlatform):
             continue
         sc.run()

@@ -296,3 +296,22 @@ def test_a_module_of_kernels_imported_after_the_first_compilation_compiles(tmp_p
 
     assert hasattr(late_kernels.late_sum, "py_func")  # a numba dispatcher
     assert late_kernels.late_sum(3.0, 1.0) == 10.0
+
+
+def test_a_run_again_reuses_its_loop_and_a_replaced_component_gets_its_own() -> None:
+    # The compiled loop and the reference table are kept by the components' identity: the
+    # same objects give the same numbers again; a gain or a reference changed with
+    # dataclasses.replace (a new object) is packed anew and matches its numpy run.
+    import dataclasses
+
+    plant = nh.Platform(PAPER)
+    ctrl = _backstepping(plant)
+    kw = {"t_final": 0.5, "dt": 1e-3}
+    first, _ = _both(plant, ctrl, **kw)
+    again = nh.simulate(plant, ctrl, CIRCLE, (-1.0, -1.0, 0.0), **kw)
+    np.testing.assert_array_equal(first.q, again.q)
+    stiffer = dataclasses.replace(ctrl, k4=25.0)
+    faster = dataclasses.replace(CIRCLE, v=3.0)
+    fast, slow = _both(plant, stiffer, ref=faster, **kw)
+    _assert_same(fast, slow)
+    assert np.abs(fast.tau - first.tau).max() > 1e-3

@@ -22,6 +22,7 @@ refuses a run whose estimate exceeds it, naming both and the remedies.
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -196,10 +197,22 @@ def available_memory() -> int | None:
 
     Linux: ``MemAvailable`` of ``/proc/meminfo``, bounded by the cgroup v2 limit (a
     container's ``memory.max`` less ``memory.current``); elsewhere ``os.sysconf``'s available
-    physical pages times the page size.
+    physical pages times the page size. A reading is reused for :data:`READING_AGE` seconds.
     """
+    global _READING
+    now = time.monotonic()
+    if _READING is not None and now - _READING[0] < READING_AGE:
+        return _READING[1]
     amounts = [a for a in (_meminfo_available(), _cgroup_available()) if a is not None]
-    return min(amounts) if amounts else _sysconf_available()
+    available = min(amounts) if amounts else _sysconf_available()
+    _READING = (now, available)
+    return available
+
+
+#: Seconds a reading of :func:`available_memory` is reused: a scenario run again and again
+#: (a benchmark, a study of short runs) does not read ``/proc`` and the cgroup at every run.
+READING_AGE = 0.25
+_READING: tuple[float, int | None] | None = None
 
 
 def check_memory(estimate: MemoryEstimate, what: str, remedy: str) -> None:

@@ -607,12 +607,33 @@ def _reference_table(
     else:
         uniq, inv = np.unique(np.asarray(com_offset, dtype=float), return_inverse=True)
         idx = np.broadcast_to(inv.ravel(), (n,)).astype(np.int64)
+    memo = (id(reference), uniq.tobytes(), float(dt), int(n_steps))
+    hit = _REF_TABLES.get(memo)
+    if hit is not None and hit[0] is reference:
+        _REF_TABLES.move_to_end(memo)
+        return hit[1], idx
+    table = _sample_reference_table(reference, uniq, t)
+    _REF_TABLES[memo] = (reference, table)
+    while len(_REF_TABLES) > _COMPOSED_KEPT:
+        _REF_TABLES.popitem(last=False)
+    return table, idx
+
+
+#: :func:`_reference_table`'s last tables, by the reference's identity (as :data:`_COMPOSED`),
+#: its tracked-point offsets and the grid.
+_REF_TABLES: collections.OrderedDict[tuple[Any, ...], tuple[Any, np.ndarray]] = (
+    collections.OrderedDict()
+)
+
+
+def _sample_reference_table(reference: Reference, uniq: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The table of :func:`_reference_table` for the offsets ``uniq`` at the times ``t``."""
     sample = compiled_method(reference, "compile_sample", "sample")
     if sample is not None:  # the reference's compiled form fills the table
         from nonholo.kernels import compose
 
         try:
-            return compose.tabulator(uniq, lambda b: sample(b, uniq))(t), idx
+            return compose.tabulator(uniq, lambda b: sample(b, uniq))(t)
         except NotCompilable:  # a part of it has none (a user's path): sampled in numpy
             pass
     table = np.empty((uniq.size, t.size, 9))
@@ -628,7 +649,7 @@ def _reference_table(
             rows[:, 4] = np.sin(q_r[:, 2])
             rows[:, 5:7] = np.broadcast_to(np.asarray(s.V_r, dtype=float), (tb.size, 2))
             rows[:, 7:9] = np.broadcast_to(np.asarray(s.dV_r, dtype=float), (tb.size, 2))
-    return table, idx
+    return table
 
 
 def _noise(sensor: Sensor | None, n: int, n_samples: int) -> np.ndarray:
@@ -684,6 +705,16 @@ def _compiled_sampled_run(
     return result, ""
 
 
+#: The last compiled loops composed, by their components' identity (strong references kept, so
+#: an id is not reused while its entry lives), the robots, the hold and the steps: a scenario run
+#: again skips the packing and the loop's source. Components are frozen dataclasses; one
+#: changed with ``dataclasses.replace`` is a new object, hence a new entry.
+_COMPOSED: collections.OrderedDict[tuple[Any, ...], tuple[Any, Any, Any]] = (
+    collections.OrderedDict()
+)
+_COMPOSED_KEPT = 16
+
+
 def _compiled_run(
     loop: _DynamicLoop | _KinematicLoop,
     reference: Reference,
@@ -705,13 +736,23 @@ def _compiled_run(
     n = x0.shape[0]
     plant_nx = loop.nx - loop.nz
     zdot_row = 4 if isinstance(loop, _DynamicLoop) else 2
-    try:
-        composed = compose.compose(
-            n, plant_nx, loop.nz, loop.nu, zdot_row, make_rate, make_control, hold is None,
-            label=_label(loop, n), half_steps=2 * n_steps + 1,
-        )  # fmt: skip
-    except NotCompilable as exc:
-        return None, str(exc)
+    # the same components (objects: they are immutable) composed again give the same loop
+    memo = (type(loop), id(loop.plant), id(loop.controller), n, hold is None, n_steps)
+    hit = _COMPOSED.get(memo)
+    if hit is not None and hit[0] is loop.plant and hit[1] is loop.controller:
+        _COMPOSED.move_to_end(memo)
+        composed = hit[2]
+    else:
+        try:
+            composed = compose.compose(
+                n, plant_nx, loop.nz, loop.nu, zdot_row, make_rate, make_control, hold is None,
+                label=_label(loop, n), half_steps=2 * n_steps + 1,
+            )  # fmt: skip
+        except NotCompilable as exc:
+            return None, str(exc)
+        _COMPOSED[memo] = (loop.plant, loop.controller, composed)
+        while len(_COMPOSED) > _COMPOSED_KEPT:
+            _COMPOSED.popitem(last=False)
     table, idx = _reference_table(reference, loop.plant.com_offset, dt, n_steps, n)
     out = np.ascontiguousarray(out_idx, dtype=np.int64)
     X, U, threads = composed.run(x0, table, idx, dt, n_steps, hold or 0, out)

@@ -33,7 +33,7 @@ import sys
 import tempfile
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -86,6 +86,10 @@ class Composed:
     width: int
     arrays: tuple[np.ndarray, ...]
     time_terms: tuple[TimeTerm, ...] = ()
+    #: time_table's results by (dt, n_steps): a loop composed once and run again reuses them
+    tables: dict[tuple[float, int], tuple[np.ndarray, np.ndarray]] = field(
+        default_factory=dict, compare=False, repr=False
+    )
 
     def time_table(self, dt: float, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
         """The tabulated time-only terms on the half-step grid: ``(table, index)``.
@@ -95,7 +99,12 @@ class Composed:
         combination of their parameter sets, ``index[i]`` robot i's combination; a (1, 1, 1)
         placeholder when there are none.
         """
-        return time_table(self.time_terms, dt, n_steps)
+        key = (float(dt), int(n_steps))
+        if key not in self.tables:
+            if len(self.tables) > 4:
+                self.tables.clear()
+            self.tables[key] = time_table(self.time_terms, dt, n_steps)
+        return self.tables[key]
 
     def run(
         self,
