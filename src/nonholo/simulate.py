@@ -688,10 +688,13 @@ def _compiled_sampled_run(
     dynamic = isinstance(loop, _DynamicLoop)
     n_meas = 5 if dynamic else 3
     try:
-        composed = compose.compose_sampled(
-            n, loop.nx - loop.nz, loop.nz, loop.nu, 4 if dynamic else 2, n_meas, make_rate,
-            make_control, label=_label(loop, n) + " with a sampled controller",
-            half_steps=2 * n_steps + 1,
+        composed = _composed(
+            loop, ("sampled", n, n_steps),
+            lambda: compose.compose_sampled(
+                n, loop.nx - loop.nz, loop.nz, loop.nu, 4 if dynamic else 2, n_meas, make_rate,
+                make_control, label=_label(loop, n) + " with a sampled controller",
+                half_steps=2 * n_steps + 1,
+            ),
         )  # fmt: skip
     except NotCompilable as exc:
         return None, str(exc)
@@ -715,6 +718,20 @@ _COMPOSED: collections.OrderedDict[tuple[Any, ...], tuple[Any, Any, Any]] = (
 _COMPOSED_KEPT = 16
 
 
+def _composed(loop: _DynamicLoop | _KinematicLoop, what: tuple[Any, ...], build: Any) -> Any:
+    """``build()``'s composed loop, or the one kept for the same plant and controller objects."""
+    memo = (type(loop), id(loop.plant), id(loop.controller), *what)
+    hit = _COMPOSED.get(memo)
+    if hit is not None and hit[0] is loop.plant and hit[1] is loop.controller:
+        _COMPOSED.move_to_end(memo)
+        return hit[2]
+    composed = build()
+    _COMPOSED[memo] = (loop.plant, loop.controller, composed)
+    while len(_COMPOSED) > _COMPOSED_KEPT:
+        _COMPOSED.popitem(last=False)
+    return composed
+
+
 def _compiled_run(
     loop: _DynamicLoop | _KinematicLoop,
     reference: Reference,
@@ -736,23 +753,16 @@ def _compiled_run(
     n = x0.shape[0]
     plant_nx = loop.nx - loop.nz
     zdot_row = 4 if isinstance(loop, _DynamicLoop) else 2
-    # the same components (objects: they are immutable) composed again give the same loop
-    memo = (type(loop), id(loop.plant), id(loop.controller), n, hold is None, n_steps)
-    hit = _COMPOSED.get(memo)
-    if hit is not None and hit[0] is loop.plant and hit[1] is loop.controller:
-        _COMPOSED.move_to_end(memo)
-        composed = hit[2]
-    else:
-        try:
-            composed = compose.compose(
+    try:
+        composed = _composed(
+            loop, ("every stage" if hold is None else "held", n, n_steps),
+            lambda: compose.compose(
                 n, plant_nx, loop.nz, loop.nu, zdot_row, make_rate, make_control, hold is None,
                 label=_label(loop, n), half_steps=2 * n_steps + 1,
-            )  # fmt: skip
-        except NotCompilable as exc:
-            return None, str(exc)
-        _COMPOSED[memo] = (loop.plant, loop.controller, composed)
-        while len(_COMPOSED) > _COMPOSED_KEPT:
-            _COMPOSED.popitem(last=False)
+            ),
+        )  # fmt: skip
+    except NotCompilable as exc:
+        return None, str(exc)
     table, idx = _reference_table(reference, loop.plant.com_offset, dt, n_steps, n)
     out = np.ascontiguousarray(out_idx, dtype=np.int64)
     X, U, threads = composed.run(x0, table, idx, dt, n_steps, hold or 0, out)
