@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import math
 import re
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -283,21 +281,37 @@ def test_default_uses_the_compiled_core() -> None:
     assert res.info["kernel"] == "compiled"
 
 
-def test_a_kernel_marked_after_compilation_compiles_as_its_module_imports(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    # A module imported after the first compilation (a lazily imported law, a user's kernel)
-    # marks its kernels while its own import runs: the one being decorated is not yet an
-    # attribute of the module, and must still compile, along with the ones before it.
+def test_a_module_of_kernels_imported_after_the_first_compilation_compiles(tmp_path, monkeypatch):
+    # Its kernels are marked while the module is still being imported: the one being marked
+    # is not yet a global of it (this raised AttributeError when a manipulator scenario was
+    # loaded after a platform run). Each becomes a dispatcher, and one calls the other.
     jit.ensure_compiled()
     (tmp_path / "late_kernels.py").write_text(
-        "from nonholo.kernels.jit import kernel\n\n\n"
-        "@kernel\ndef once(x):\n    return x + 1.0\n\n\n"
-        "@kernel\ndef twice(x):\n    return 2.0 * once(x)\n"
+        "from nonholo.kernels.jit import kernel\n\n"
+        "@kernel\ndef late_square(x):\n    return x * x\n\n"
+        "@kernel(inline='never')\ndef late_sum(x, y):\n    return late_square(x) + y\n"
     )
     monkeypatch.syspath_prepend(str(tmp_path))
-    import late_kernels  # type: ignore[import-not-found]
+    import late_kernels
 
-    assert late_kernels.twice(3.0) == 8.0
-    assert hasattr(late_kernels.twice, "py_func")  # a numba dispatcher, not the plain function
-    monkeypatch.delitem(sys.modules, "late_kernels")
+    assert hasattr(late_kernels.late_sum, "py_func")  # a numba dispatcher
+    assert late_kernels.late_sum(3.0, 1.0) == 10.0
+
+
+def test_a_run_again_reuses_its_loop_and_a_replaced_component_gets_its_own() -> None:
+    # The compiled loop and the reference table are kept by the components' identity: the
+    # same objects give the same numbers again; a gain or a reference changed with
+    # dataclasses.replace (a new object) is packed anew and matches its numpy run.
+    import dataclasses
+
+    plant = nh.Platform(PAPER)
+    ctrl = _backstepping(plant)
+    kw = {"t_final": 0.5, "dt": 1e-3}
+    first, _ = _both(plant, ctrl, **kw)
+    again = nh.simulate(plant, ctrl, CIRCLE, (-1.0, -1.0, 0.0), **kw)
+    np.testing.assert_array_equal(first.q, again.q)
+    stiffer = dataclasses.replace(ctrl, k4=25.0)
+    faster = dataclasses.replace(CIRCLE, v=3.0)
+    fast, slow = _both(plant, stiffer, ref=faster, **kw)
+    _assert_same(fast, slow)
+    assert np.abs(fast.tau - first.tau).max() > 1e-3

@@ -607,12 +607,33 @@ def _reference_table(
     else:
         uniq, inv = np.unique(np.asarray(com_offset, dtype=float), return_inverse=True)
         idx = np.broadcast_to(inv.ravel(), (n,)).astype(np.int64)
+    memo = (id(reference), uniq.tobytes(), float(dt), int(n_steps))
+    hit = _REF_TABLES.get(memo)
+    if hit is not None and hit[0] is reference:
+        _REF_TABLES.move_to_end(memo)
+        return hit[1], idx
+    table = _sample_reference_table(reference, uniq, t)
+    _REF_TABLES[memo] = (reference, table)
+    while len(_REF_TABLES) > _COMPOSED_KEPT:
+        _REF_TABLES.popitem(last=False)
+    return table, idx
+
+
+#: :func:`_reference_table`'s last tables, by the reference's identity (as :data:`_COMPOSED`),
+#: its tracked-point offsets and the grid.
+_REF_TABLES: collections.OrderedDict[tuple[Any, ...], tuple[Any, np.ndarray]] = (
+    collections.OrderedDict()
+)
+
+
+def _sample_reference_table(reference: Reference, uniq: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The table of :func:`_reference_table` for the offsets ``uniq`` at the times ``t``."""
     sample = compiled_method(reference, "compile_sample", "sample")
     if sample is not None:  # the reference's compiled form fills the table
         from nonholo.kernels import compose
 
         try:
-            return compose.tabulator(uniq, lambda b: sample(b, uniq))(t), idx
+            return compose.tabulator(uniq, lambda b: sample(b, uniq))(t)
         except NotCompilable:  # a part of it has none (a user's path): sampled in numpy
             pass
     table = np.empty((uniq.size, t.size, 9))
@@ -628,7 +649,7 @@ def _reference_table(
             rows[:, 4] = np.sin(q_r[:, 2])
             rows[:, 5:7] = np.broadcast_to(np.asarray(s.V_r, dtype=float), (tb.size, 2))
             rows[:, 7:9] = np.broadcast_to(np.asarray(s.dV_r, dtype=float), (tb.size, 2))
-    return table, idx
+    return table
 
 
 def _noise(sensor: Sensor | None, n: int, n_samples: int, n_meas: int) -> np.ndarray:
@@ -677,10 +698,13 @@ def compiled_sampled_loop(
     n = x0.shape[0]
     n_meas, n_in = loop.n_measured, loop.n_inputs
     try:
-        composed = compose.compose_sampled(
-            n, loop.nx - loop.nz, loop.nz, loop.nu, zdot_row, n_meas, n_in, make_rate,
-            make_control, label=label + " with a sampled controller",
-            half_steps=2 * n_steps + 1, ref_rows=ref_rows,
+        composed = _composed(
+            loop, ("sampled", n, n_steps),
+            lambda: compose.compose_sampled(
+                n, loop.nx - loop.nz, loop.nz, loop.nu, zdot_row, n_meas, n_in, make_rate,
+                make_control, label=label + " with a sampled controller",
+                half_steps=2 * n_steps + 1, ref_rows=ref_rows,
+            ),
         )  # fmt: skip
     except NotCompilable as exc:
         return None, str(exc)
@@ -692,6 +716,30 @@ def compiled_sampled_loop(
         composed, x0, table, idx, noise, dt, n_steps, hold, n_delay, out, n_meas, n_in
     )
     return result, ""
+
+
+#: The last compiled loops composed, by their components' identity (strong references kept, so
+#: an id is not reused while its entry lives), the robots, the hold and the steps: a scenario run
+#: again skips the packing and the loop's source. Components are frozen dataclasses; one
+#: changed with ``dataclasses.replace`` is a new object, hence a new entry.
+_COMPOSED: collections.OrderedDict[tuple[Any, ...], tuple[Any, Any, Any]] = (
+    collections.OrderedDict()
+)
+_COMPOSED_KEPT = 16
+
+
+def _composed(loop: Any, what: tuple[Any, ...], build: Any) -> Any:
+    """``build()``'s composed loop, or the one kept for the same plant and controller objects."""
+    memo = (type(loop), id(loop.plant), id(loop.controller), *what)
+    hit = _COMPOSED.get(memo)
+    if hit is not None and hit[0] is loop.plant and hit[1] is loop.controller:
+        _COMPOSED.move_to_end(memo)
+        return hit[2]
+    composed = build()
+    _COMPOSED[memo] = (loop.plant, loop.controller, composed)
+    while len(_COMPOSED) > _COMPOSED_KEPT:
+        _COMPOSED.popitem(last=False)
+    return composed
 
 
 def _compiled_run(
@@ -716,9 +764,12 @@ def _compiled_run(
     plant_nx = loop.nx - loop.nz
     zdot_row = 4 if isinstance(loop, _DynamicLoop) else 2
     try:
-        composed = compose.compose(
-            n, plant_nx, loop.nz, loop.nu, zdot_row, make_rate, make_control, hold is None,
-            label=_label(loop, n), half_steps=2 * n_steps + 1,
+        composed = _composed(
+            loop, ("every stage" if hold is None else "held", n, n_steps),
+            lambda: compose.compose(
+                n, plant_nx, loop.nz, loop.nu, zdot_row, make_rate, make_control, hold is None,
+                label=_label(loop, n), half_steps=2 * n_steps + 1,
+            ),
         )  # fmt: skip
     except NotCompilable as exc:
         return None, str(exc)

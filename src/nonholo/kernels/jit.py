@@ -116,9 +116,12 @@ def _import_numba() -> Any:
     return _NUMBA
 
 
-def _compile_new(pending: Callable[..., Any] | None = None) -> None:
-    """Compile every marked function not compiled yet; ``pending``: the one being marked,
-    which its module does not hold yet (its decorator has not returned)."""
+def _compile_new(marking: Callable[..., Any] | None = None) -> None:
+    """Make a dispatcher of every marked function that has none yet.
+
+    ``marking`` is a function being marked while its module is still being imported (after the
+    first compilation): it is not yet a global of its module, so it is passed as is.
+    """
     global _SEEN
     if _SEEN == len(_MARKED):
         return
@@ -128,9 +131,9 @@ def _compile_new(pending: Callable[..., Any] | None = None) -> None:
         module = sys.modules[module_name]
         for name, options in names.items():
             plain = getattr(module, name, None)
-            if plain is None and pending is not None and pending.__name__ == name:
-                plain = pending if pending.__module__ == module_name else None
-            if plain in _DISPATCHERS.values():
+            if plain is None and marking is not None and marking.__module__ == module_name:
+                plain = marking if marking.__name__ == name else None
+            if plain is None or plain in _DISPATCHERS.values():
                 continue
             if plain not in _DISPATCHERS:
                 jit = {"error_model": "numpy", "fastmath": False, "inline": "always", **options}
