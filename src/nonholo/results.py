@@ -59,7 +59,7 @@ NPZ_FIELDS = (
     "arm_points",
     "platform",
     # the arm, its mount and gravity as JSON (nonholo.engines.mujoco_arm.arm_definition), from
-    # which the robot is rebuilt (arm_from_definition, engines.mujoco_render.render_result)
+    # which the robot is rebuilt (manipulator_from_definition, engines.mujoco_render.render_result)
     "arm",
     # the plant's geometry, so that a saved run can be drawn (nonholo.viz.animate)
     "com_offset",
@@ -494,13 +494,18 @@ class SimResult:
     def arm(self) -> str | None:
         """The arm, its mount and gravity as JSON text (for replaying the saved run in 3-D).
 
-        :func:`nonholo.engines.mujoco_arm.arm_from_definition` rebuilds the plant from it and
-        :attr:`platform`; None without an arm.
+        :func:`nonholo.engines.mujoco_arm.manipulator_from_definition` rebuilds the plant from it and
+        :attr:`platform`; None without an arm, or for a batch of robots whose arms differ
+        (each robot's own run holds its arm).
         """
         if not self.has_arm:
             return None
         from nonholo.engines.mujoco_arm import arm_definition
 
+        robots = getattr(self.plant, "robots", None)  # a ManipulatorBatch
+        if robots is not None:
+            first = arm_definition(robots[0])
+            return first if all(arm_definition(r) == first for r in robots[1:]) else None
         return arm_definition(self.plant)
 
     @cached_property
@@ -509,8 +514,12 @@ class SimResult:
         an arm."""
         if not self.has_arm:
             return None
-        lim = self.plant.arm.joint_limits
-        return np.maximum(lim[:, 0] - self.joints, 0.0) + np.maximum(self.joints - lim[:, 1], 0.0)
+        if hasattr(self.plant, "robots"):  # a ManipulatorBatch: each robot's own limits
+            lim = self.plant.joint_limits[:, None]  # (N, 1, n, 2) against (N, T, n)
+        else:
+            lim = self.plant.arm.joint_limits
+        lo, hi = lim[..., 0], lim[..., 1]
+        return np.maximum(lo - self.joints, 0.0) + np.maximum(self.joints - hi, 0.0)
 
     @cached_property
     def metrics(self) -> dict[str, Any]:

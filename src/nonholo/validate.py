@@ -673,6 +673,7 @@ def engine_study_plant(study: Any) -> Any:
             "docs/validation/mm_robust_gentle.toml)"
         )
     model = study.scenario.plant
+    _no_joint_friction(study.source, model)
     if model.payload is not None:
         raise ValueError(
             f"{study.source}: [payload]: a study's payload is [uncertainty] payload_mass"
@@ -686,6 +687,17 @@ def engine_study_plant(study: Any) -> Any:
     return MobileManipulator(
         model.platform, true_arm, model.mount, gravity=model.gravity, payload=payload
     )
+
+
+def _no_joint_friction(source: str, plant: Any) -> None:
+    """Refuse joint friction: the engine's joints have none (an analytic term of the plant)."""
+    for key in ("joint_friction", "joint_coulomb"):
+        value = getattr(plant, key)
+        if np.any(np.asarray(value) != 0.0):
+            raise ValueError(
+                f"{source}: [arm] {key} = {show(value)}: the engine's joints have no friction "
+                "(an analytic term); set it to 0 to validate"
+            )
 
 
 def _arm_agreement(analytic: Any, res: Any, timestep: float, half_track: float) -> dict[str, Any]:
@@ -812,6 +824,7 @@ def validate_manipulator(
             f"{source}: plant {type(plant).__name__}: the engine reproduces a MobileManipulator "
             "(links, payload); joint friction, disturbances and torque limits are analytic terms"
         )
+    _no_joint_friction(source, plant)
     if np.ndim(q0) == 2:
         raise ValueError(f"{source}: validation runs one robot, not a batch")
     for key in ("sensor", "delay"):

@@ -93,3 +93,13 @@ def test_uncertainty_the_engine_has_no_body_for_is_refused(tmp_path) -> None:
     path.write_text(text)
     with pytest.raises(ValueError, match=r"\[uncertainty\] coulomb = 0.5: the engine validation"):
         validate_study(robust_study.load(path))
+
+
+def test_joint_friction_the_engine_has_not_is_refused(tmp_path) -> None:
+    # The MJCF's joints have no damping: a plant with joint friction would be compared with an
+    # engine without it, and the difference reported as the engine's error.
+    path = tmp_path / "sticky.toml"
+    path.write_text(GENTLE.read_text().replace("[arm]\n", "[arm]\njoint_friction = 0.2\n", 1))
+    rule = r"\[arm\] joint_friction = \[0.2, 0.2\]: the engine.s joints have no friction"
+    with pytest.raises(ValueError, match=rule):
+        validate_study(robust_study.load(path))

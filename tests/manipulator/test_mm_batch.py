@@ -72,3 +72,39 @@ def test_compiled_batch_equals_each_robot_alone_bit_for_bit_and_the_numpy_batch(
         np.testing.assert_allclose(getattr(batch, name), getattr(numpy, name), rtol=0, atol=1e-10)
     # the robots differ, and so do their runs
     assert np.abs(batch.tau[0] - batch.tau[1]).max() > 1e-6
+
+
+def test_a_batch_result_has_each_robots_platform_and_limits_and_saves(tmp_path: Path) -> None:
+    # A batch's result is one SimResult: its platform values are the robots' own (an array
+    # where they differ), its joint limits each robot's, and it saves without its robots'
+    # differing arms (each robot's own run holds its arm).
+    scenarios = _samples(2, 0.01)
+    stacked = stack_scenarios(scenarios)
+    batch = stacked.run(fast=False)
+    robots = stacked.plant.robots
+    np.testing.assert_array_equal(
+        np.broadcast_to(batch.half_track, 2), [r.platform.params.half_track for r in robots]
+    )
+    for i, sc in enumerate(scenarios):
+        alone = sc.run(fast=False)
+        np.testing.assert_array_equal(batch.joint_limit_violation[i], alone.joint_limit_violation)
+    assert batch.metrics  # the arm's metrics of a batch
+    arms_differ = robots[0].arm.lengths[0] != robots[1].arm.lengths[0]
+    assert (batch.arm is None) == arms_differ
+    written = batch.save(tmp_path / "run")
+    with np.load(written["npz"]) as z:
+        assert z["joints"].shape[0] == 2
+        assert ("arm" in z.files) != arms_differ
+
+
+def test_a_batch_takes_a_sensor_and_a_delay_as_one_robot_does() -> None:
+    scenarios = _samples(2, 0.01)
+    stacked = stack_scenarios(scenarios)
+    n = stacked.plant.n_joints
+    sensor = nh.Sensor(q_std=[1e-3] * (3 + n), V_std=[1e-3] * (2 + n), seed=[1, 2])
+    dt = stacked.sim["dt"]
+    batch = stacked.run(fast=False, sensor=sensor, delay=2 * dt)
+    for i, sc in enumerate(scenarios):
+        alone = sc.run(fast=False, sensor=nh.Sensor(
+            q_std=[1e-3] * (3 + n), V_std=[1e-3] * (2 + n), seed=i + 1), delay=2 * dt)  # fmt: skip
+        np.testing.assert_allclose(batch.q_full[i], alone.q_full, rtol=1e-12, atol=1e-12)

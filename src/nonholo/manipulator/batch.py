@@ -135,6 +135,44 @@ class ManipulatorBatch:
         return self.robots[0].com_offset
 
     # ------------------------------------------------------------------ numpy form
+    @property
+    def platform(self) -> Any:
+        """The N robots' platforms as one: a value the robots differ in is an (N,) array."""
+        first = self.robots[0].platform
+        changes = {}
+        for f in dataclasses.fields(first.params):
+            values = [getattr(r.platform.params, f.name) for r in self.robots]
+            if any(np.any(np.asarray(v) != np.asarray(values[0])) for v in values[1:]):
+                changes[f.name] = np.array(values, dtype=float)
+        if not changes:
+            return first
+        return dataclasses.replace(first, params=dataclasses.replace(first.params, **changes))
+
+    @property
+    def arm(self) -> Any:
+        """The robots' one arm.
+
+        Raises
+        ------
+        ValueError
+            If the robots' arms differ (their own results hold each one: ``robots[i]``).
+        """
+        from nonholo.engines.mujoco_arm import arm_definition
+
+        first = arm_definition(self.robots[0])
+        for i, r in enumerate(self.robots[1:], 1):
+            if arm_definition(r) != first:
+                raise ValueError(
+                    f"robots[{i}].arm differs from robots[0].arm: a batch of different arms "
+                    "has no one arm (take robot i's own, robots[i].arm)"
+                )
+        return self.robots[0].arm
+
+    @property
+    def joint_limits(self) -> np.ndarray:
+        """Each robot's joint limits (rad), (N, n, 2)."""
+        return np.stack([r.arm.joint_limits for r in self.robots])
+
     def _row(self, name: str, value: Any, i: int) -> np.ndarray:
         a = np.asarray(value, dtype=float)
         if a.ndim < 2 or a.shape[0] != len(self.robots):
@@ -303,11 +341,21 @@ class ManipulatorBatch:
 
     # ------------------------------------------------------------------ closed loop
     def simulate_closed_loop(
-        self, controller: Any, reference: Any, q0: Any, V0: Any = None, **kwargs: Any
+        self,
+        controller: Any,
+        reference: Any,
+        q0: Any,
+        V0: Any = None,
+        *,
+        sensor: Any = None,
+        delay: float = 0.0,
+        **kwargs: Any,
     ) -> Any:
         """Whole-body closed loop of the N robots (:func:`nonholo.simulate`'s arguments).
 
-        ``q0`` must hold N rows, robot ``i`` starting from row ``i``.
+        ``q0`` must hold N rows, robot ``i`` starting from row ``i``; ``sensor`` and ``delay``
+        as for :meth:`MobileManipulator.simulate_closed_loop
+        <nonholo.manipulator.MobileManipulator.simulate_closed_loop>`.
         """
         from nonholo.manipulator.simulate import simulate_manipulator
 
@@ -317,7 +365,9 @@ class ManipulatorBatch:
                 f"q0 has shape {rows}: a batch of {len(self.robots)} manipulators needs one "
                 f"initial pose row per robot, shape ({len(self.robots)}, {self.n_q})"
             )
-        return simulate_manipulator(self, controller, reference, q0, V0, **kwargs)
+        return simulate_manipulator(
+            self, controller, reference, q0, V0, sensor=sensor, delay=delay, **kwargs
+        )
 
 
 def _same_time_terms(a: Builder, b: Builder) -> bool:

@@ -29,6 +29,7 @@ from nonholo.manipulator.references import WholeBodyReference
 from nonholo.results import SimResult
 from nonholo.sensing import Sensor
 from nonholo.simulate import (
+    _composed,
     _half_step_times,
     _rk4,
     check_delay,
@@ -61,9 +62,12 @@ def _compiled_run(
         return None, "numba cannot be imported (pip install --force-reinstall numba)", 1
     n = x0.shape[0]
     try:
-        composed = compose.compose(
-            n, loop.nq + loop.nn, loop.nz, loop.nu, loop.zdot_row, make_rate, make_control,
-            hold is None, label=loop.label(n), ref_rows=loop.ref_rows,
+        composed = _composed(
+            loop, ("every stage" if hold is None else "held", n, n_steps),
+            lambda: compose.compose(
+                n, loop.nq + loop.nn, loop.nz, loop.nu, loop.zdot_row, make_rate, make_control,
+                hold is None, label=loop.label(n), ref_rows=loop.ref_rows,
+            ),
         )  # fmt: skip
     except NotCompilable as exc:
         return None, str(exc), 1

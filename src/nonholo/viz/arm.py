@@ -82,7 +82,7 @@ def plot_ee_error(res: SimResult, max_robots: int = 50) -> Figure:
 def plot_joints(res: SimResult, max_robots: int = 50) -> Figure:
     """Joint angles over time, one panel a joint, limits dashed."""
     n = res.plant.n_joints
-    lim = res.plant.arm.joint_limits
+    lim = res.plant.joint_limits[0] if hasattr(res.plant, "robots") else res.plant.arm.joint_limits
     with mpl.rc_context(RC):
         fig, axes = new_figure(6.0, 1.4 + 1.1 * n, nrows=n, sharex=True, squeeze=False)
         for j in range(n):
@@ -134,7 +134,8 @@ def plot_top_view(res: SimResult, times: Sequence[float] | None = None, robot: i
     q = res.q[robot] if res.batched else res.q
     pts = res.arm_points[robot] if res.batched else res.arm_points
     ee = res.ee[robot] if res.batched else res.ee
-    p = res.plant.platform.params
+    plant = res.plant.robots[robot] if hasattr(res.plant, "robots") else res.plant
+    p = plant.platform.params
     with mpl.rc_context(RC):
         fig, ax = new_figure(6.0, 5.0)
         ax.plot(
