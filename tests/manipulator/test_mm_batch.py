@@ -88,7 +88,8 @@ def test_a_batch_result_has_each_robots_platform_and_limits_and_saves(tmp_path: 
     for i, sc in enumerate(scenarios):
         alone = sc.run(fast=False)
         np.testing.assert_array_equal(batch.joint_limit_violation[i], alone.joint_limit_violation)
-    assert batch.metrics  # the arm's metrics of a batch
+        for name, value in alone.metrics.items():  # robot i's metrics are its run alone's
+            np.testing.assert_allclose(batch.metrics[name][i], value, rtol=1e-12, err_msg=name)
     arms_differ = robots[0].arm.lengths[0] != robots[1].arm.lengths[0]
     assert (batch.arm is None) == arms_differ
     written = batch.save(tmp_path / "run")
