@@ -1,8 +1,7 @@
 """The mobile manipulator on the compiled core, against the plain-C paper loop (same run).
 
-For each shipped manipulator scenario (``scenarios/mm_*.toml``; the uncertainty studies, which
-``nonholo compare`` runs law by law, are skipped), a single warm run as
-shipped (``Scenario.run()``, the compiled loop; its first run, which compiles or loads the
+For each shipped manipulator scenario (``scenarios/mm_*.toml``; the uncertainty studies under
+their ``[controller]`` law, the nominal ``computed_torque``), a single warm run as shipped (``Scenario.run()``, the compiled loop; its first run, which compiles or loads the
 loop, is untimed), reported as integration steps per second and as a ratio to the step rate
 of ``../shared/limit/paper_loop.c`` for one robot (``paper_loop 1 20000 1 5 0.0``), built and
 run here (the issue's target: >= 0.05). A numpy run (``fast=False``) of the same scenario,
@@ -19,7 +18,6 @@ import argparse
 import sys
 import tempfile
 import time
-import tomllib
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -40,8 +38,6 @@ def main(argv: list[str] | None = None) -> None:
     print("| scenario | steps | compiled steps/s | ratio to C | target | numpy steps/s |")
     print("|---|---:|---:|---:|---|---:|")
     for path in sorted((ROOT / "scenarios").glob("mm_*.toml")):
-        if "uncertainty" in tomllib.loads(path.read_text()):
-            continue  # a robust study (manipulator.robust_study), not one scenario
         sc = load_scenario(path)
         res = sc.run()  # compiles (or loads) the loop: untimed
         assert res.info["kernel"] == "compiled", res.info.get("kernel_reason")

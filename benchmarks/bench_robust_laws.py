@@ -1,8 +1,8 @@
 """The whole-body robust laws on the compiled core against their numpy path (same run).
 
 For each law of ``nonholo.manipulator.robust.ROBUST_LAWS``, the run of the uncertainty study
-``scenarios/mm_robust.toml`` (``robust_study.load``: the uncertain plant, the law on the
-nominal model): a warm compiled run (its first run, which compiles or loads the loop, is
+``scenarios/mm_robust.toml`` (``load_scenario``: the uncertain plant, each of its ``laws`` on
+the nominal model): a warm compiled run (its first run, which compiles or loads the loop, is
 untimed; median of ``--reps``) and one numpy run (``fast=False``) of the same horizon, as
 integration steps per second and their ratio, with the largest difference of the two
 trajectories (the end effector's path, m). Speed is measured, never asserted.
@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_core import ROOT, median_time
 
-from nonholo.manipulator import robust_study
+from nonholo.scenario import load_scenario
 from nonholo.simulate import simulate
 
 
@@ -36,17 +36,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--scenario", default=str(ROOT / "scenarios" / "mm_robust.toml"))
     parser.add_argument("--laws", default="", help="comma-separated law names [all]")
     args = parser.parse_args(argv)
-    study = robust_study.load(args.scenario)
-    sc = study.scenario
+    sc = load_scenario(args.scenario)
 
     def run(name: str, fast: bool) -> Any:
-        return simulate(study.plant, study.laws[name], sc.reference, sc.q0, sc.V0, **sc.sim,
+        return simulate(sc.plant, sc.laws[name], sc.reference, sc.q0, sc.V0, **sc.sim,
                         fast=fast)  # fmt: skip
 
     print(f"{Path(args.scenario).name}: compiled (warm, median of {args.reps}) vs numpy, same run")
     print("| law | steps | compiled steps/s | numpy steps/s | speed-up | max |q_c - q_np| |")
     print("|---|---:|---:|---:|---:|---:|")
-    for name in args.laws.split(",") if args.laws else study.laws:
+    for name in args.laws.split(",") if args.laws else sc.laws:
         res = run(name, True)  # compiles (or loads) the loop: untimed
         assert res.info["kernel"] == "compiled", res.info.get("kernel_reason")
         steps = round(res.info["t_final"] / res.info["dt"])

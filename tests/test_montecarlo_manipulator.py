@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from nonholo.cli import main
+from nonholo.compare import LAW_COLUMNS, law_metrics
 from nonholo.exceptions import ScenarioError
-from nonholo.manipulator import robust_study
 from nonholo.manipulator.robust import RobustDampingWholeBody
 from nonholo.montecarlo import (
     MonteCarloError,
@@ -24,7 +24,7 @@ from nonholo.montecarlo import (
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "mm_robust_mc.toml"
 #: The robust study's columns but its chattering measure: a sample's metrics.
-METRICS = tuple(c for c in robust_study.COLUMNS[1:] if c != "torque_variation")
+METRICS = tuple(c for c in LAW_COLUMNS[1:] if c != "torque_variation")
 
 
 def _text(t_final: float = 0.03, **replace: str) -> bytes:
@@ -75,7 +75,7 @@ def test_sample_metrics_are_the_study_metrics() -> None:
     (sample,) = build_samples(plan, [0])
     res = sample.scenario.run()
     mine = manipulator_metrics(res, 0.0)
-    study = robust_study.metrics(res)
+    study = law_metrics(res)
     for k in METRICS:
         assert mine[k] == pytest.approx(study[k], rel=1e-14, abs=1e-15), k
     assert mine["late_ee_error"] == mine["ee_max_error"]  # settle_by = 0: the whole run

@@ -27,11 +27,7 @@ def base() -> dict:
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.name)
 def test_shipped_scenarios_load(path: Path) -> None:
-    from nonholo.manipulator import robust_study
-
-    if robust_study.is_study(path):  # a manipulator scenario plus [uncertainty] and [robust]
-        sc = robust_study.load(path).scenario
-    elif "arm" in (raw := tomllib.loads(path.read_text())) and "montecarlo" in raw:
+    if "arm" in (raw := tomllib.loads(path.read_text())) and "montecarlo" in raw:
         from nonholo.montecarlo import load_plan  # a manipulator Monte Carlo plan
 
         sc = load_plan(path, n=1, seed=0).nominal

@@ -245,10 +245,6 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     out = Path(args.out)
     rundir.check_target(out, overwrite=args.overwrite)
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
-    from nonholo.manipulator import robust_study
-
-    if robust_study.is_study(args.scenario):
-        return _compare_whole_body(args, out, names)
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
@@ -271,6 +267,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise InputError(str(exc)) from None
     bar.close()
+    if scenario.laws:  # a manipulator file with [robust]: its whole-body laws' table
+        return _write_laws(args, out, scenario, results)
     metrics = comparison_metrics(results)
     if args.attraction is not None:
         bar = Progress(len(names), "nonholo compare --attraction", unit="controllers")
@@ -298,29 +296,27 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
-def _compare_whole_body(args: argparse.Namespace, out: Path, names: list[str]) -> int:
-    """``nonholo compare`` of a mobile manipulator's robust study (:mod:`~nonholo.manipulator.robust_study`)."""
-    from nonholo.exceptions import ScenarioError, SimulationError
-    from nonholo.manipulator import robust_study
+def _write_laws(
+    args: argparse.Namespace, out: Path, scenario: Any, results: dict[str, Any]
+) -> int:
+    """``nonholo compare``'s files for a manipulator's whole-body laws (:func:`~nonholo.compare.law_report`)."""
+    from nonholo.compare import comparison_figures, law_csv, law_figure, law_metrics, law_report
+    from nonholo.results import atomic_write_bytes, atomic_write_text
+    from nonholo.viz.plots import figure_png
 
-    try:
-        study = robust_study.select(robust_study.load(args.scenario), names)
-    except (ScenarioError, ValueError) as exc:
-        raise InputError(str(exc)) from None
-    bar = Progress(len(study.laws), "nonholo compare", unit="controllers")
-    try:
-        results = robust_study.run(study, progress=bar.step)
-    except SimulationError as exc:
-        bar.close(completed=False)
-        print(f"nonholo compare: {exc}", file=sys.stderr)
-        return 1
-    bar.close()
-    with _staged(args, out, study.source) as tmp:
+    rows = {name: law_metrics(res) for name, res in results.items()}
+    figures = {"errors": law_figure(results), **comparison_figures(results)}
+    figs = {f"{k}.{args.format}": figure_png(f, args.format) for k, f in figures.items()}
+    report = law_report(scenario, rows, list(figs))
+    with _staged(args, out, scenario.source) as tmp:
         for name, res in results.items():
             res.save(tmp / name)
-        robust_study.write(study, results, tmp)
-    print((out / "REPORT.md").read_text(), end="")
-    print(f"wrote {out}/ (REPORT.md, metrics.csv, errors.png, one folder per controller)")
+        for name, data in figs.items():
+            atomic_write_bytes(tmp / name, data)
+        atomic_write_text(tmp / "metrics.csv", law_csv(rows))
+        atomic_write_text(tmp / "REPORT.md", report)
+    print(report, end="")
+    print(f"wrote {out}/ (REPORT.md, metrics.csv, {', '.join(figs)}, one folder per controller)")
     return 0
 
 
@@ -336,19 +332,17 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         raise InputError(
             "--engine mujoco needs MuJoCo: pip install 'nonholo[mujoco]' (from a checkout: pip install '.[mujoco]')"
         ) from None
-    from nonholo.manipulator import robust_study
     from nonholo.validate import validate, validate_study, write_validation
 
-    study = robust_study.is_study(args.scenario)
     try:
-        scenario = robust_study.load(args.scenario) if study else load_scenario(args.scenario)
+        scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
         raise InputError(str(exc)) from None
     options = {
         k: v for k, v in (("timestep", args.timestep), ("friction", args.friction)) if v is not None
     }
     try:
-        run = validate_study if study else validate
+        run = validate_study if scenario.laws else validate
         report = run(scenario, args.engine, **options)
     except SimulationError as exc:
         print(f"nonholo validate: {exc}", file=sys.stderr)

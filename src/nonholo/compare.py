@@ -15,8 +15,11 @@ actuator energy :math:`\\int \\sum_i |\\tau_i \\dot\\varphi_i|\\,dt` (J).
 
 A mobile manipulator's scenario (a file with ``[arm]``) compares its exact-model law with and
 without the arm-platform interaction compensated (:data:`ARM_CONTROLLERS`: ``compensated``,
-``uncompensated``) on the end effector's metrics (:data:`ARM_METRICS`). A robust study (an
-``[arm]`` and a ``[robust]`` table) is :mod:`nonholo.manipulator.robust_study`'s.
+``uncompensated``) on the end effector's metrics (:data:`ARM_METRICS`). One with a ``[robust]``
+table compares its whole-body laws (:attr:`~nonholo.scenario.Scenario.laws`:
+``computed_torque``, the nominal exact-model law, and the robust ones) on the plant with the
+file's ``[uncertainty]``: one row of :data:`LAW_COLUMNS` per law (:func:`law_metrics`), each
+law's ``ee_rms_error_2nd_half`` as a ratio to the nominal law's (:func:`law_report`).
 """
 
 from __future__ import annotations
@@ -47,6 +50,7 @@ __all__ = [
     "ARM_CONTROLLERS",
     "ARM_METRICS",
     "CONTROLLERS",
+    "LAW_COLUMNS",
     "METRICS",
     "add_attraction",
     "attraction_radii",
@@ -55,6 +59,10 @@ __all__ = [
     "comparison_figures",
     "comparison_markdown",
     "comparison_metrics",
+    "law_csv",
+    "law_figure",
+    "law_metrics",
+    "law_report",
 ]
 
 Builder = Callable[[Scenario], tuple[Any, TorqueController | KinematicController]]
@@ -283,6 +291,20 @@ def compare(
     """
     if not names:
         raise ValueError("--controllers is empty: name at least one controller")
+    if scenario.laws:  # a manipulator file with [robust]: its whole-body laws
+        for name in names:
+            if name not in scenario.laws:
+                raise ValueError(
+                    f"--controllers: {show(name)} is not a whole-body law of {scenario.source} "
+                    f"(known: {', '.join(scenario.laws)})"
+                )
+        if "computed_torque" not in names:
+            raise ValueError(
+                "--controllers: must include computed_torque (the nominal law the report's "
+                "ratios are taken to)"
+            )
+        laws = {n: (scenario.plant, scenario.laws[n]) for n in dict.fromkeys(names)}
+        return _run_all(scenario, laws, progress)
     registry = ARM_CONTROLLERS if scenario.has_arm else CONTROLLERS
     unknown = [n for n in names if n not in registry]
     if unknown:
@@ -493,6 +515,102 @@ def comparison_figures(results: dict[str, SimResult]) -> dict[str, Figure]:
             axes[0].legend(loc="best")
             figs["compare_torques"] = fig
     return figs
+
+
+#: The whole-body laws' comparison columns (:func:`law_metrics`).
+LAW_COLUMNS = (
+    "controller",
+    "ee_rms_error",
+    "ee_rms_error_2nd_half",
+    "ee_final_error",
+    "ee_max_error",
+    "peak_wheel_torque",
+    "peak_joint_torque",
+    "rms_position_error",
+    "torque_variation",
+)
+
+
+def law_metrics(res: SimResult) -> dict[str, float]:
+    """A whole-body law's metrics of one manipulator run (the :data:`LAW_COLUMNS` after the first).
+
+    ``ee_rms_error``, ``ee_rms_error_2nd_half``, ``ee_final_error``, ``ee_max_error`` (m) of
+    the end-effector error; ``peak_wheel_torque``, ``peak_joint_torque`` (N m, commanded);
+    ``rms_position_error`` (m, the platform's distance to its cart) and ``torque_variation``
+    (N m/s: the commanded torques' total variation per second, the chattering measure).
+    """
+    m = res.metrics
+    tau = np.asarray(res.tau)
+    dt = np.diff(res.t)
+    variation = float(np.sum(np.abs(np.diff(tau, axis=0))) / max(res.t[-1] - res.t[0], dt.sum()))
+    e = res.e
+    pos = np.hypot(e[..., 0], e[..., 1]) if e is not None else np.full(res.t.shape, np.nan)
+    return {
+        "ee_rms_error": m["ee_rms_error"],
+        "ee_rms_error_2nd_half": m["ee_rms_error_second_half"],
+        "ee_final_error": m["ee_final_error"],
+        "ee_max_error": m["ee_max_error"],
+        "peak_wheel_torque": float(np.abs(tau[:, :2]).max()),
+        "peak_joint_torque": float(np.abs(tau[:, 2:]).max()),
+        "rms_position_error": float(np.sqrt(np.mean(pos**2))),
+        "torque_variation": variation,
+    }
+
+
+def law_csv(rows: dict[str, dict[str, float]]) -> str:
+    """:func:`law_metrics` rows as CSV, one per law."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(LAW_COLUMNS)
+    for name, m in rows.items():
+        w.writerow([name, *(f"{m[c]:.6g}" for c in LAW_COLUMNS[1:])])
+    return buf.getvalue()
+
+
+def law_report(scenario: Scenario, rows: dict[str, dict[str, float]], figures: list[str]) -> str:
+    """REPORT.md of the whole-body laws: the table, each law's ratio to ``computed_torque``."""
+    nominal = rows["computed_torque"]["ee_rms_error_2nd_half"]
+    uncertainty = scenario.raw.get("uncertainty", {})
+    lines = [
+        f"# Robust whole-body laws on {scenario.source}",
+        "",
+        "Plant uncertainty (unknown to every controller): "
+        + (", ".join(f"{k} = {v}" for k, v in uncertainty.items()) or "none"),
+        "",
+        "| " + " | ".join(LAW_COLUMNS) + " | ratio to nominal (2nd half) |",
+        "|" + "---|" * (len(LAW_COLUMNS) + 1),
+    ]
+    for name, m in rows.items():
+        cells = [f"{m[c]:.3g}" for c in LAW_COLUMNS[1:]]
+        ratio = m["ee_rms_error_2nd_half"] / nominal if nominal > 0 else float("nan")
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {ratio:.2f} |")
+    lines += ["", "Target: each robust law's ee_rms_error_2nd_half <= 0.5 x computed_torque's.", ""]
+    missed = [
+        n
+        for n, m in rows.items()
+        if n != "computed_torque" and m["ee_rms_error_2nd_half"] > 0.5 * nominal
+    ]
+    lines.append(
+        "Met by every robust law."
+        if not missed
+        else f"Not met by: {', '.join(missed)} (see the figures)."
+    )
+    lines += [""] + [f"![{f}]({f})\n" for f in figures]
+    return "\n".join(lines) + "\n"
+
+
+def law_figure(results: dict[str, SimResult]) -> Figure:
+    """Each law's end-effector error and largest joint torque against time."""
+    with mpl.rc_context(RC):
+        fig, (ax1, ax2) = new_figure(8.0, 6.0, nrows=2, sharex=True)
+        for name, res in results.items():
+            ax1.semilogy(res.t, np.maximum(res.ee_error, 1e-9), label=name)
+            ax2.plot(res.t, np.abs(res.tau[:, 2:]).max(axis=-1), label=name)
+        ax1.set_ylabel("end-effector error (m)")
+        ax2.set_ylabel("max |joint torque| (N m)")
+        ax2.set_xlabel("t (s)")
+        ax1.legend(fontsize=8)
+    return fig
 
 
 def comparison_report(

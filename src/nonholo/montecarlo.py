@@ -31,7 +31,7 @@ Controller
     ``[compare.<NAME>]`` settings apply); recorded in ``run.json`` and used by :func:`replay`.
 
 Mobile manipulators
-    A scenario with an ``[arm]`` (:mod:`nonholo.manipulator.scenario`) is sampled the same
+    A scenario with an ``[arm]`` (:mod:`nonholo.scenario`) is sampled the same
     way: payload mass and inertia (``payload.mass``), link parameters (``arm.masses[i]``,
     ``arm.inertias[i]``, ``arm.com[i]``, ``arm.lengths[i]``), wheel friction
     (``platform.friction``, ``platform.coulomb``) and joint friction
@@ -40,7 +40,7 @@ Mobile manipulators
     :class:`~nonholo.manipulator.batch.ManipulatorBatch`, compiled or numpy.
     ``controller`` (``--controller``, or ``[montecarlo] controller``) then names a law of
     :data:`nonholo.manipulator.robust.ROBUST_LAWS`, built from the file's ``[robust]`` table
-    (:func:`nonholo.manipulator.robust_study.build_laws`) with the file's nominal model: every
+    (:func:`nonholo.scenario.robust_laws`) with the file's nominal model: every
     sample runs under that one law, which knows none of the sample's draws. A sample's
     metrics are :func:`manipulator_metrics`; ``tolerance``, ``settle_by`` and
     ``diverge_above`` apply to the end-effector error.
@@ -79,7 +79,7 @@ from nonholo._progress import set_quiet
 from nonholo._validation import show
 from nonholo.exceptions import ScenarioError, SimulationError
 from nonholo.results import SimResult, _jsonable, atomic_write_bytes, atomic_write_text
-from nonholo.scenario import Scenario, TableReader, parse_scenario
+from nonholo.scenario import Scenario, TableReader, parse_scenario, robust_laws
 from nonholo.uncertainty import (
     RUN_TABLES,
     Uncertain,
@@ -264,7 +264,6 @@ def _with_law(sc: Scenario, raw: dict[str, Any], source: str, name: str) -> Scen
         ``[controller]`` without the velocity-gain law.
     """
     from nonholo.manipulator.robust import ROBUST_LAWS
-    from nonholo.manipulator.robust_study import build_laws
 
     if name not in ROBUST_LAWS:
         raise MonteCarloError(
@@ -277,7 +276,7 @@ def _with_law(sc: Scenario, raw: dict[str, Any], source: str, name: str) -> Scen
             f"--controller {name}: {source}: [controller] type must be 'decentralized' (its "
             "velocity-gain law steers the platform)"
         )
-    law = build_laws(source, sc.controller.model, kinematic, raw.get("robust", {}))[name]
+    law = robust_laws(source, sc.controller.model, kinematic, raw.get("robust", {}))[name]
     return dataclasses.replace(sc, controller=law)
 
 
@@ -589,7 +588,7 @@ def manipulator_metrics(res: Any, settle_by: float) -> dict[str, float]:
     :math:`|p_d - p_E|`; ``late_ee_error``, its largest value from ``settle_by`` on;
     ``peak_wheel_torque``, ``peak_joint_torque`` (N m, commanded) and
     ``rms_position_error`` (m, the platform's distance to its reference cart; NaN without
-    one), as :func:`nonholo.manipulator.robust_study.metrics` defines them.
+    one), as :func:`nonholo.compare.law_metrics` defines them.
     """
     t, err, tau = res.t, res.ee_error, res.tau
     half = 0.5 * (t[0] + t[-1])

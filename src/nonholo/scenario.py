@@ -97,7 +97,28 @@ A file with an ``[arm]`` table is a mobile manipulator (:class:`Scenario` with
                       [max. manipulability], k_posture [4], k_null [4], compensate [true],
                       singularity_threshold [0.01], damping [0.05];
                         whole_body:    weights [ones]
-                        decentralized: k1 [2], k2 [2], ky [1], k4 [10]
+                        decentralized: k1 [2], k2 [2], ky [1], k4 [10], law [none] (a
+                                       whole-body law of [robust]; "computed_torque"
+                                       when the file has a [robust] table)
+    [robust]          the whole-body laws (manipulator.robust.ROBUST_LAWS: computed_torque,
+                      robust_damping, sliding_mode, adaptive, neural) that hold the
+                      controller's model and steer the platform with the decentralized
+                      velocity-gain law; their declared bounds and gains: relative [0.3],
+                      payload_mass [0], friction [0], coulomb [0]
+                      (robust.declared_parameter_bound), disturbance_bound [0], lam [5],
+                      kv [10], kappa [0.05], eta [1], epsilon [0.3], adaptation_gain [1],
+                      learning_rate [50], n_centres [64], width [1.5]. Every law is built
+                      (:attr:`Scenario.laws`, what ``nonholo compare`` runs side by side)
+    [uncertainty]     what the plant has and no controller knows (without [montecarlo]; with
+                      it, the Monte Carlo draws of docs/montecarlo.md): link_scale [1.0]
+                      (every link's mass, first moment and inertia times this), payload_mass
+                      [0] (kg, a point mass at the tool), friction [the file's], coulomb [the
+                      file's] (the wheels' viscous, N m s/rad, and Coulomb, N m,
+                      coefficients), disturbance [none] (amplitudes of a sinusoidal torque
+                      on each actuator, N m, wheels then joints; joints 1 and 2 only),
+                      disturbance_frequency [1.0] (Hz), torque_limits [none] (per actuator,
+                      N m, the two wheels equal: the plant clips the commanded torque)
+    [montecarlo]      a Monte Carlo plan (docs/montecarlo.md); a single run ignores it
     [initial]         q [[0, 0, 0]] (platform pose, or a list of them: a batch),
                       V [[0, 0]] (platform v, w; the joints start at rest)
     [sensor]          as for the platform, with 3 + n q_std (x, y, theta, joint angles) and
@@ -174,6 +195,7 @@ __all__ = [
     "TableReader",
     "load_scenario",
     "parse_scenario",
+    "robust_laws",
 ]
 
 _PLATFORM_KEYS = (
@@ -261,7 +283,36 @@ _ARM_LAW_COMMON = (
     "singularity_threshold",
     "damping",
 )
-_ARM_LAW_KEYS = {"whole_body": ("weights",), "decentralized": ("k1", "k2", "ky", "k4")}
+_ARM_LAW_KEYS = {"whole_body": ("weights",), "decentralized": ("k1", "k2", "ky", "k4", "law")}
+#: A manipulator file's tables read by the whole-body laws and the uncertain plant.
+_ARM_STUDY_TABLES = ("robust", "uncertainty", "montecarlo")
+#: ``[uncertainty]`` keys of a manipulator file without ``[montecarlo]`` (the module docstring).
+_ARM_UNCERTAINTY_KEYS = (
+    "link_scale",
+    "payload_mass",
+    "friction",
+    "coulomb",
+    "disturbance",
+    "disturbance_frequency",
+    "torque_limits",
+)
+#: ``[robust]`` keys and defaults (the module docstring).
+_ROBUST_DEFAULTS = (
+    ("relative", 0.3),
+    ("payload_mass", 0.0),
+    ("friction", 0.0),
+    ("coulomb", 0.0),
+    ("disturbance_bound", 0.0),
+    ("lam", 5.0),
+    ("kv", 10.0),
+    ("kappa", 0.05),
+    ("eta", 1.0),
+    ("epsilon", 0.3),
+    ("adaptation_gain", 1.0),
+    ("learning_rate", 50.0),
+    ("n_centres", 64.0),
+    ("width", 1.5),
+)
 _ARM_SIM_KEYS = ("t_final", "dt", "method", "control_period", "output_every", "delay")
 
 #: Marks a key without a default: the file must give it.
@@ -544,6 +595,9 @@ class Scenario:
     raw: dict[str, Any] = field(default_factory=dict)
     #: ``[[obstacle]]`` tables as an (n, 3) array of (x, y, radius); n = 0 for none.
     obstacles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    #: A manipulator file with ``[robust]``: every whole-body law by name (``controller`` is
+    #: the one ``[controller] law`` names); empty otherwise.
+    laws: dict[str, Any] = field(default_factory=dict)
 
     @property
     def has_arm(self) -> bool:
@@ -1058,7 +1112,7 @@ def _parse_manipulator(data: dict[str, Any], source: str) -> Scenario:
     ScenarioError
         One line naming ``source``, the table and key, and the rule.
     """
-    TableReader(source, "top level", data, _ARM_TABLES)
+    TableReader(source, "top level", data, (*_ARM_TABLES, *_ARM_STUDY_TABLES))
     pr = TableReader(source, "platform", data.get("platform", {}), _PLATFORM_KEYS)
     model = pr.string("model", "physical", ("physical", "paper"))
     params = _platform_params(pr, None)
@@ -1098,6 +1152,9 @@ def _parse_manipulator(data: dict[str, Any], source: str) -> Scenario:
     er = TableReader(source, "end_effector", etab, ("type", *keys))
     ee_ref = er.build(cls, **{k: er.numbers(k) for k in keys if k in er.data})
 
+    if "uncertainty" in data and "montecarlo" not in data:  # what no controller knows
+        plant = _uncertain_plant(source, plant, data["uncertainty"])
+    laws: dict[str, Any] = {}
     ctab = data.get("controller", {})
     law_kind = ctab.get("type", "whole_body") if isinstance(ctab, dict) else None
     if not isinstance(law_kind, str) or law_kind not in _ARM_LAW_KEYS:
@@ -1134,7 +1191,15 @@ def _parse_manipulator(data: dict[str, Any], source: str) -> Scenario:
         if "k4" in cr.data:
             kwargs["k4"] = cr.numbers("k4")
         controller = cr.build(DecentralizedTracking, model=model, kinematic=law, **kwargs)
+        if "robust" in data or "law" in cr.data:
+            laws = robust_laws(source, model, law, data.get("robust", {}))
+            controller = laws[cr.string("law", "computed_torque", tuple(laws))]
     else:
+        if "robust" in data:
+            raise ScenarioError(
+                f"{source}: [robust]: the whole-body laws need [controller] type = "
+                "'decentralized' (its velocity-gain law steers the platform)"
+            )
         if "reference" in data:
             raise ScenarioError(
                 f"{source}: [reference] (a platform cart) applies only to [controller] type = "
@@ -1171,7 +1236,108 @@ def _parse_manipulator(data: dict[str, Any], source: str) -> Scenario:
         check_timing(reference, sim["t_final"], sim["dt"], sim.get("control_period"))
     except ValueError as exc:
         sr.fail(f"[simulation] {exc}")
-    return Scenario(plant, controller, reference, q0, V0, sim, source, data)
+    return Scenario(plant, controller, reference, q0, V0, sim, source, data, laws=laws)
+
+
+def _uncertain_plant(source: str, plant: MobileManipulator, table: Any) -> DisturbedManipulator:
+    r"""``plant`` with a manipulator file's ``[uncertainty]`` (the module docstring).
+
+    The links and the payload shift the regressor parameters of the reduced dynamics
+    (:func:`~nonholo.manipulator.robust.parameters`: each link's mass, first moment and inertia
+    about its joint times ``link_scale``; a point mass :math:`m_L` at the tool adds
+    :math:`(m_L, m_L l, m_L l^2)` to the last link's); the actuator terms are the core's own plant
+    terms, so the plant keeps its compiled form: :math:`\tau_\mathrm{applied} =
+    \mathrm{clip}(\tau, -\tau_\max, \tau_\max) + a\sin(2\pi f t)`, the wheels' limit an
+    :class:`~nonholo.models.Actuator`, the joints' ``joint_torque_limit``, the sinusoid a
+    :class:`~nonholo.models.TorqueDisturbance` on the wheels and one on the first two joints.
+    """
+    from nonholo.manipulator import robust as R
+
+    r = TableReader(source, "uncertainty", table, _ARM_UNCERTAINTY_KEYS)
+    theta = R.parameters(plant)
+    scale = r.nonnegative("link_scale", 1.0)
+    if scale <= 0:
+        r.fail(f"[uncertainty] link_scale = {scale}: must be > 0")
+    n, nn = plant.n_joints, plant.n_nu
+    for i in range(n):  # mass, first moment and inertia about the joint all scale together
+        theta[2 + 3 * i : 5 + 3 * i] *= scale
+    m_L, length = r.nonnegative("payload_mass", 0.0), float(plant.arm.lengths[-1])
+    theta[-5:-2] += (m_L, m_L * length, m_L * length**2)
+    theta[-2] = r.nonnegative("friction", float(theta[-2]))
+    theta[-1] = r.nonnegative("coulomb", float(theta[-1]))
+    true = R.with_parameters(plant, theta)
+    limits = r.nonnegative("torque_limits", None, nn)
+    amplitude = r.nonnegative("disturbance", None, nn)
+    frequency = r.nonnegative("disturbance_frequency", 1.0)
+    kw: dict[str, Any] = {}
+    if limits is not None:
+        if np.any(limits <= 0):
+            r.fail(f"[uncertainty] torque_limits = {show(limits)}: must be > 0 (N m)")
+        if limits[0] != limits[1]:
+            r.fail(
+                f"[uncertainty] torque_limits = {show(limits)}: the two wheels' motors share "
+                "one limit (the first two numbers must be equal)"
+            )
+        kw["actuator"] = Actuator(torque_limit=float(limits[0]))
+        kw["joint_torque_limit"] = limits[2:]
+    if amplitude is not None:
+        if frequency <= 0:
+            r.fail(f"[uncertainty] disturbance_frequency = {show(frequency)}: must be > 0")
+        if np.any(amplitude[4:] != 0):
+            r.fail(
+                f"[uncertainty] disturbance = {show(amplitude)}: the joint disturbance acts "
+                "on the first two joints only; the others must be 0"
+            )
+        joints = np.zeros(2)
+        joints[: min(2, n)] = amplitude[2 : 2 + min(2, n)]
+        kw["wheel_disturbance"] = TorqueDisturbance("sinusoid", amplitude[:2], frequency)
+        kw["joint_disturbance"] = TorqueDisturbance("sinusoid", joints, frequency)
+    return DisturbedManipulator(
+        true.platform, true.arm, mount=true.mount, gravity=true.gravity, payload=true.payload,
+        joint_friction=true.joint_friction, joint_coulomb=true.joint_coulomb,
+        joint_coulomb_width=true.joint_coulomb_width, **kw,
+    )  # fmt: skip
+
+
+def robust_laws(
+    source: str, model: MobileManipulator, kinematic: Any, table: Any
+) -> dict[str, Any]:
+    """The whole-body laws of :data:`~nonholo.manipulator.robust.ROBUST_LAWS` by name.
+
+    Each holds ``model`` (what the controller believes) and steers the platform with the
+    velocity-gain law ``kinematic``; ``table`` is the ``[robust]`` table (module docstring).
+
+    Raises
+    ------
+    ScenarioError
+        Naming the file, the ``[robust]`` key and the rule.
+    """
+    from nonholo.manipulator import robust as R
+
+    r = TableReader(source, "robust", table, tuple(k for k, _ in _ROBUST_DEFAULTS))
+    g = {k: r.nonnegative(k, d) for k, d in _ROBUST_DEFAULTS}
+    delta = R.declared_parameter_bound(
+        model, g["relative"], g["payload_mass"], 0.0, g["friction"], g["coulomb"]
+    )
+    common = {"kinematic": kinematic, "lam": g["lam"], "kv": g["kv"]}
+    bounded = {"parameter_bound": delta, "disturbance_bound": g["disturbance_bound"]}
+    try:
+        return {
+            "computed_torque": R.ComputedTorque(model, **common),
+            "robust_damping": R.RobustDampingWholeBody(
+                model, **common, **bounded, kappa=g["kappa"]
+            ),
+            "sliding_mode": R.SlidingModeWholeBody(
+                model, **common, **bounded, eta=g["eta"], epsilon=g["epsilon"]
+            ),
+            "adaptive": R.AdaptiveWholeBody(model, **common, adaptation_gains=g["adaptation_gain"]),
+            "neural": R.NeuralWholeBody(
+                model, **common, learning_rate=g["learning_rate"],
+                n_centres=int(g["n_centres"]), width=g["width"],
+            ),
+        }  # fmt: skip
+    except ValueError as exc:
+        raise ScenarioError(f"{source}: [robust] {exc}") from None
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -16,12 +16,17 @@ torque (a kinematic plant: zero velocity). The controller's own state integrates
 
 State layout, per robot: ``(q, V, z)`` for a dynamic :class:`~nonholo.models.Platform` under a
 :class:`~nonholo.controllers.TorqueController`; ``q`` for a
-:class:`~nonholo.models.KinematicPlatform` under a :class:`~nonholo.controllers.KinematicController`.
+:class:`~nonholo.models.KinematicPlatform` under a :class:`~nonholo.controllers.KinematicController`;
+``(q, nu, z)`` for a plant that supplies its own loop, ``plant.closed_loop(controller,
+reference, q0)`` (the mobile manipulator's :class:`~nonholo.manipulator.loop.ManipulatorLoop`:
+``3 + n`` coordinates, ``2 + n`` reduced velocities; method "rk4" only), which this driver then
+validates, checks for memory, runs compiled or in numpy, sampled or not, like the platform's.
 """
 
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import inspect
 import logging
@@ -144,8 +149,58 @@ class _KinematicLoop:
         return self.plant.kinematics(x, u)
 
 
-def _label(loop: _DynamicLoop | _KinematicLoop, n: int) -> str:
+def _layout(loop: Any) -> tuple[int, int]:
+    """``(nq, nn)``: a loop's coordinates and velocities, the first columns of its state."""
+    if isinstance(loop, _DynamicLoop):
+        return 3, 2
+    if isinstance(loop, _KinematicLoop):
+        return 3, 0
+    return int(loop.nq), int(loop.nn)  # a plant's own loop (manipulator.loop.ManipulatorLoop)
+
+
+def _zdot_row(loop: Any) -> int:
+    """The first column of the controller's ``z_dot`` in the loop's output ``u``."""
+    if isinstance(loop, _DynamicLoop):
+        return 4
+    if isinstance(loop, _KinematicLoop):
+        return 2
+    return int(loop.zdot_row)
+
+
+def _table(loop: Any, reference: Any, dt: float, n_steps: int, n: int) -> tuple[Any, Any]:
+    """The compiled loop's reference ``(table, index)`` on the half-step grid."""
+    if isinstance(loop, _DynamicLoop | _KinematicLoop):
+        return _reference_table(reference, loop.plant.com_offset, dt, n_steps, n)
+    return loop.reference_table(reference, dt, n_steps), np.zeros(n, np.int64)
+
+
+def _first_control(loop: Any, reference: Any, x0: np.ndarray) -> None:
+    """One numpy evaluation at the start, before a plant's own loop is compiled: it raises
+    what the compiled form cannot report (a whole-body law's missing reference cart)."""
+    first = reference.sample(np.zeros(1), loop.plant.com_offset)[0]
+    loop.control(0.0, x0[:1], first)
+
+
+@contextlib.contextmanager
+def _solves_finite() -> Any:
+    """A linear solve of a stage state that overflowed (a plant with its own mass matrix)
+    raises LinAlgError: reported as the :class:`SimulationError` of a non-finite run."""
+    try:
+        yield
+    except np.linalg.LinAlgError as exc:
+        raise SimulationError(
+            f"simulation became non-finite: {exc} in a stage of an RK4 step (the state left "
+            "the finite numbers)",
+            time=float("nan"),
+            robot=0,
+            quantity="rate",
+        ) from None
+
+
+def _label(loop: Any, n: int) -> str:
     """The loop as the "compiling ..." notice names it."""
+    if not isinstance(loop, _DynamicLoop | _KinematicLoop):
+        return str(loop.label(n))
     robots = "one robot" if n == 1 else "a batch"
     return f"the loop {type(loop.plant).__name__} + {_describe(loop.controller)} ({robots})"
 
@@ -297,10 +352,12 @@ def simulate(
 
     Parameters
     ----------
-    plant : Platform or KinematicPlatform
+    plant : Platform, KinematicPlatform or MobileManipulator
         What moves. A :class:`Platform` takes torques (pair it with a torque controller such as
         :class:`~nonholo.controllers.Backstepping`); a :class:`KinematicPlatform` takes a
-        velocity law directly (``V = V_c``).
+        velocity law directly (``V = V_c``); a
+        :class:`~nonholo.manipulator.MobileManipulator` takes wheel and joint torques, with
+        ``3 + n`` entries in ``q0`` and ``2 + n`` in ``V0``.
     controller : TorqueController or KinematicController
     reference : Reference
     q0 : array_like, shape (3,) or (N, 3)
@@ -390,10 +447,16 @@ def simulate(
             fast=fast,
             **extra,
         )
-    if isinstance(plant, Platform):
+    # A plant with its own state layout (the mobile manipulator) supplies its loop: it checks
+    # the controller, the reference and the start it takes; the rest of the run is this one's.
+    own_loop = getattr(plant, "closed_loop", None)
+    own = callable(own_loop)
+    if own:
+        loop: Any = own_loop(controller, reference, q0)
+    elif isinstance(plant, Platform):
         if not isinstance(controller, TorqueController):
             raise ValueError(controller_expected(controller, "torque"))
-        loop: _DynamicLoop | _KinematicLoop = _DynamicLoop(plant, controller)
+        loop = _DynamicLoop(plant, controller)
     elif isinstance(plant, KinematicPlatform):
         if not isinstance(controller, KinematicController):
             raise ValueError(controller_expected(controller, "velocity"))
@@ -402,13 +465,19 @@ def simulate(
         loop = _KinematicLoop(plant, controller)
     else:
         raise ValueError(f"plant = {plant!r}: must be a Platform or a KinematicPlatform")
-    if not isinstance(reference, Reference):
+    if not own and not isinstance(reference, Reference):
         raise ValueError(f"reference = {reference!r}: must be a nonholo.references.Reference")
+    nq, nn = _layout(loop)
+    nv = nn or 2  # a kinematic platform: V0 was refused above; a sensor's V_std has 2 entries
 
     # ---- times
     t_final, dt, n_steps, hold = check_timing(reference, t_final, dt, control_period)
     if method not in METHODS:
         raise ValueError(f"method = {method!r}: must be one of {', '.join(METHODS)}")
+    if own and method != "rk4":
+        raise ValueError(
+            f"method = {show(method)}: a {type(plant).__name__} integrates with 'rk4' only"
+        )
     if method != "rk4":
         rtol = positive_number("rtol", rtol)
         atol = positive_number("atol", atol)
@@ -423,7 +492,10 @@ def simulate(
     if sensor is not None and not isinstance(sensor, Sensor):
         raise ValueError(f"sensor = {sensor!r}: must be a nonholo.sensing.Sensor or None")
     if sensor is not None:
-        sensor.check_plant(3, 2, f"a {type(plant).__name__}")
+        joints = getattr(plant, "n_joints", None)
+        sensor.check_plant(
+            nq, nv, f"a {type(plant).__name__}" + (f" with {joints} joints" if own else "")
+        )
     n_delay = check_delay(delay, dt)
     sampled = sensor is not None or n_delay > 0
     if sampled:
@@ -444,23 +516,23 @@ def simulate(
         )
 
     # ---- initial state and batch size
-    q0a = check_vector("q0", q0, 3)
+    q0a = check_vector("q0", q0, nq)
     if q0a.ndim > 2:
-        raise ValueError(f"q0 has shape {q0a.shape}: must be (3,) or (N, 3)")
+        raise ValueError(f"q0 has shape {q0a.shape}: must be ({nq},) or (N, {nq})")
     seen: set[int] = set()
     lengths = {"q0": q0a.shape[0]} if q0a.ndim == 2 else {}
     lengths |= per_robot_lengths(plant, "plant", seen)
     lengths |= per_robot_lengths(controller, "controller", seen)
     if sensor is not None:
         lengths |= per_robot_lengths(sensor, "sensor", seen)
-    V0a = np.zeros(2) if V0 is None else check_vector("V0", V0, 2)
+    V0a = np.zeros(nv) if V0 is None else check_vector("V0", V0, nv)
     if V0a.ndim == 2:
         lengths["V0"] = V0a.shape[0]
     if V0a.ndim > 2:
-        raise ValueError(f"V0 has shape {V0a.shape}: must be (2,) or (N, 2)")
+        raise ValueError(f"V0 has shape {V0a.shape}: must be ({nv},) or (N, {nv})")
     z0a = None
     if z0 is not None:
-        if not isinstance(loop, _DynamicLoop) or loop.nz == 0:
+        if loop.nz == 0:
             raise ValueError("z0: this controller has no state (n_states = 0); omit z0")
         z0a = check_vector("z0", z0, loop.nz)
         if z0a.ndim > 2:
@@ -471,10 +543,10 @@ def simulate(
     batched = n_batch is not None
     n = n_batch or 1
     x0 = np.zeros((n, loop.nx))
-    x0[:, :3] = q0a
-    if isinstance(loop, _DynamicLoop):
-        x0[:, 3:5] = V0a
-        x0[:, 5:] = controller.initial_state(n) if z0a is None else z0a
+    x0[:, :nq] = q0a
+    if nn:
+        x0[:, nq : nq + nn] = V0a
+        x0[:, nq + nn :] = controller.initial_state(n) if z0a is None else z0a
     d = plant.com_offset
 
     info: dict[str, Any] = {
@@ -502,11 +574,14 @@ def simulate(
     t_out = np.minimum(out_idx * dt, reference.duration)
     arrays = None
     seen = None
+    if own and fast is not False:
+        _first_control(loop, reference, x0)
     if sampled and fast is not False:
         compiled, why = compiled_sampled_loop(
-            loop, lambda: _reference_table(reference, d, dt, n_steps, n),
+            loop, lambda: _table(loop, reference, dt, n_steps, n),
             x0, dt, n_steps, hold or 1, out_idx, sensor, n_delay,
-            zdot_row=4 if isinstance(loop, _DynamicLoop) else 2, label=_label(loop, n),
+            zdot_row=_zdot_row(loop), label=_label(loop, n),
+            ref_rows=getattr(loop, "ref_rows", REF_ROWS),
         )  # fmt: skip
         if compiled is None:
             if fast:
@@ -519,7 +594,7 @@ def simulate(
     if sampled and arrays is None:
         ref_grid = sample_for(reference, _half_step_times(n_steps, dt, reference.duration), d)
         noise = sensor.stream(n) if sensor is not None else None
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"), _solves_finite():
             *arrays, seen = _rk4(
                 loop, ref_grid, x0, dt, n_steps, hold or 1, out_idx, noise, n_delay
             )
@@ -541,7 +616,7 @@ def simulate(
     if arrays is None:
         # Overflow and NaN are caught by the finiteness checks and reported as SimulationError
         # (time, robot, quantity); numpy's own warnings would only precede that message.
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"), _solves_finite():
             if method == "rk4":
                 ref_grid = sample_for(
                     reference, _half_step_times(n_steps, dt, reference.duration), d
@@ -565,6 +640,15 @@ def simulate(
     _check_finite(X, U, t_out, loop)
 
     # ---- assemble
+    if own:  # the plant's layout: (q, nu, z) and (tau, V_c, z_dot), arm fields set
+        if not batched:
+            X, U = X[0], U[0]
+            seen = None if seen is None else (seen[0][0], seen[1][0])
+        return SimResult.from_arrays(
+            t_out, X, U, plant=plant, controller=controller, reference=reference, info=info,
+            seen=seen,
+        )  # fmt: skip
+
     def part(a: np.ndarray, lo: int, hi: int) -> np.ndarray:
         arr = np.ascontiguousarray(a[:, :, lo:hi])
         return arr if batched else arr[0]
@@ -762,18 +846,18 @@ def _compiled_run(
         return None, "numba cannot be imported (a broken install: pip install --force-reinstall numba)"
     n = x0.shape[0]
     plant_nx = loop.nx - loop.nz
-    zdot_row = 4 if isinstance(loop, _DynamicLoop) else 2
     try:
         composed = _composed(
             loop, ("every stage" if hold is None else "held", n, n_steps),
             lambda: compose.compose(
-                n, plant_nx, loop.nz, loop.nu, zdot_row, make_rate, make_control, hold is None,
-                label=_label(loop, n), half_steps=2 * n_steps + 1,
+                n, plant_nx, loop.nz, loop.nu, _zdot_row(loop), make_rate, make_control,
+                hold is None, label=_label(loop, n), half_steps=2 * n_steps + 1,
+                ref_rows=getattr(loop, "ref_rows", REF_ROWS),
             ),
         )  # fmt: skip
     except NotCompilable as exc:
         return None, str(exc)
-    table, idx = _reference_table(reference, loop.plant.com_offset, dt, n_steps, n)
+    table, idx = _table(loop, reference, dt, n_steps, n)
     out = np.ascontiguousarray(out_idx, dtype=np.int64)
     X, U, threads = composed.run(x0, table, idx, dt, n_steps, hold or 0, out)
     return (X, U, threads), ""

@@ -647,7 +647,9 @@ ENGINE_UNCERTAINTY = ("payload_mass", "link_scale")
 def engine_study_plant(study: Any) -> Any:
     """The true plant of a robust study as the engine builds it: links and an unknown payload.
 
-    The study (:mod:`nonholo.manipulator.robust_study`) makes its true plant by shifting the
+    ``study`` is a manipulator :class:`~nonholo.scenario.Scenario` with ``[robust]`` (its
+    :attr:`~nonholo.scenario.Scenario.laws`) and ``[uncertainty]``. The parser makes its true
+    plant by shifting the
     regressor parameters of the nominal model (links scaled by ``link_scale``; a point mass
     ``payload_mass`` at the tip of the last link); this is the same robot written as bodies,
     a :class:`~nonholo.manipulator.MobileManipulator` with the scaled links and a
@@ -672,9 +674,9 @@ def engine_study_plant(study: Any) -> Any:
             f"validation reproduces {' and '.join(ENGINE_UNCERTAINTY)} only (see "
             "docs/validation/mm_robust_gentle.toml)"
         )
-    model = study.scenario.plant
+    model = next(iter(study.laws.values())).model  # the file's nominal robot
     _no_joint_friction(study.source, model)
-    if model.payload is not None:
+    if "payload" in study.raw:
         raise ValueError(
             f"{study.source}: [payload]: a study's payload is [uncertainty] payload_mass"
         )
@@ -865,12 +867,13 @@ def validate_manipulator(
 def validate_study(study: Any, engine: str = "mujoco", **engine_options: Any) -> dict[str, Any]:
     """:func:`validate_manipulator` of every law of a robust study on its true plant.
 
-    The plant is :func:`engine_study_plant` (the payload unknown to every law).
+    ``study`` is a manipulator :class:`~nonholo.scenario.Scenario` with ``[robust]``; the
+    plant is :func:`engine_study_plant` (the payload unknown to every law).
     """
-    sc = study.scenario
+    sc = study
     return validate_manipulator(
-        engine_study_plant(study), study.laws, sc.reference, sc.q0, sc.V0, sc.sim,
-        study.source, engine, **engine_options,
+        engine_study_plant(sc), sc.laws, sc.reference, sc.q0, sc.V0, sc.sim,
+        sc.source, engine, **engine_options,
     )  # fmt: skip
 
 

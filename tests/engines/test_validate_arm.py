@@ -16,6 +16,7 @@ body breaks that by its whole size. (Measured: 0.2 to 0.9 %.)
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -28,7 +29,7 @@ mujoco = require("mujoco")
 
 import nonholo as nh  # noqa: E402
 from nonholo.cli import main  # noqa: E402
-from nonholo.manipulator import robust_study  # noqa: E402
+from nonholo.scenario import load_scenario  # noqa: E402
 from nonholo.validate import engine_study_plant, validate_study  # noqa: E402
 
 GENTLE = Path(__file__).parents[2] / "docs" / "validation" / "mm_robust_gentle.toml"
@@ -36,9 +37,9 @@ LAWS = ["computed_torque", "robust_damping", "sliding_mode", "adaptive"]
 
 
 def _study(t_final: float):
-    study = robust_study.select(robust_study.load(GENTLE), LAWS)
-    study.scenario.sim["t_final"] = t_final
-    return study
+    sc = load_scenario(GENTLE)
+    sc.sim["t_final"] = t_final
+    return dataclasses.replace(sc, laws={name: sc.laws[name] for name in LAWS})
 
 
 def test_the_engine_plant_is_the_study_plant(rng) -> None:
@@ -57,13 +58,13 @@ def test_the_engine_plant_is_the_study_plant(rng) -> None:
 def test_robust_laws_agree_on_both_plants_where_the_wheels_grip() -> None:
     study = _study(0.5)
     report = validate_study(study)
-    sc = study.scenario
+    sc = study
     for name in LAWS:
         c = report["controllers"][name]
         assert c["engine_diagnostics"]["grip"], c["engine_diagnostics"]["slip"]
         analytic = report["results"][name]["analytic"]
-        nominal = nh.simulate(
-            sc.plant, study.laws[name], sc.reference, sc.q0, sc.V0, fast=False,
+        nominal = nh.simulate(  # the law's own model: the plant without the payload
+            sc.laws[name].model, sc.laws[name], sc.reference, sc.q0, sc.V0, fast=False,
             t_final=0.5, dt=sc.sim["dt"], control_period=sc.sim["dt"],
         )  # fmt: skip
         payload_effect = np.linalg.norm(analytic.ee - nominal.ee, axis=-1).max()
@@ -78,7 +79,7 @@ def test_cli_validate_on_a_study_writes_one_entry_per_law(tmp_path, capsys) -> N
     out = tmp_path / "val"
     assert main(["validate", str(path), "--out", str(out), "--friction", "3.0"]) == 0
     report = json.loads((out / "validation.json").read_text())
-    assert set(report["controllers"]) == set(robust_study.load(path).laws)
+    assert set(report["controllers"]) == set(load_scenario(path).laws)
     for c in report["controllers"].values():
         assert c["traction"]["friction_source"] == "given" and c["traction"]["friction"] == 3.0
         assert c["differences"]["ee"]["max"] >= 0
@@ -92,7 +93,7 @@ def test_uncertainty_the_engine_has_no_body_for_is_refused(tmp_path) -> None:
     text = GENTLE.read_text().replace("payload_mass = 3.0", "payload_mass = 3.0\ncoulomb = 0.5")
     path.write_text(text)
     with pytest.raises(ValueError, match=r"\[uncertainty\] coulomb = 0.5: the engine validation"):
-        validate_study(robust_study.load(path))
+        validate_study(load_scenario(path))
 
 
 def test_joint_friction_the_engine_has_not_is_refused(tmp_path) -> None:
@@ -102,4 +103,4 @@ def test_joint_friction_the_engine_has_not_is_refused(tmp_path) -> None:
     path.write_text(GENTLE.read_text().replace("[arm]\n", "[arm]\njoint_friction = 0.2\n", 1))
     rule = r"\[arm\] joint_friction = \[0.2, 0.2\]: the engine.s joints have no friction"
     with pytest.raises(ValueError, match=rule):
-        validate_study(robust_study.load(path))
+        validate_study(load_scenario(path))

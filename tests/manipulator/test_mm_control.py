@@ -160,7 +160,7 @@ def test_bad_closed_loop_arguments(make_planar):
     mm = make_planar(2)
     ref = WholeBodyReference(EEWaypoints(points=[(0.6, 0.3), (1.6, -0.2)]))
     law = WholeBodyIOL(mm)
-    with pytest.raises(ValueError, match=r"q0 has shape \(3,\): must be \(5,\) or \(N, 5\)"):
+    with pytest.raises(ValueError, match=r"q0 = \(0, 0, 0\): must have 5 entries on its last axis"):
         nh.simulate(mm, law, ref, (0, 0, 0), t_final=1.0, dt=0.01)
     with pytest.raises(ValueError, match=r"method = 'dop853': .* 'rk4' only"):
         nh.simulate(mm, law, ref, np.zeros(5), t_final=1.0, dt=0.01, method="dop853")

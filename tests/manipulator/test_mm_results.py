@@ -12,9 +12,7 @@ from PIL import Image
 
 import nonholo as nh
 from nonholo.cli import main
-from nonholo.manipulator.results import ManipulatorResult
-from nonholo.manipulator.scenario import ManipulatorScenario
-from nonholo.scenario import Scenario, load_scenario, parse_scenario
+from nonholo.scenario import load_scenario, parse_scenario
 from nonholo.viz.animate import load_animation_data
 
 SCENARIOS = Path(__file__).parents[2] / "scenarios"
@@ -35,7 +33,6 @@ def arm_run() -> nh.SimResult:
 def test_platform_and_manipulator_runs_are_one_result_type(arm_run: nh.SimResult) -> None:
     platform = load_scenario(SCENARIOS / "circle_nonideal.toml").run(t_final=0.1, fast=False)
     assert type(platform) is type(arm_run) is nh.SimResult
-    assert ManipulatorResult is nh.SimResult and ManipulatorScenario is Scenario
     assert not platform.has_arm and arm_run.has_arm
     for name in ("joints", "joint_rates", "ee", "ee_ref", "ee_error", "manipulability",
                  "arm_points", "arm", "joint_limit_violation"):  # fmt: skip

@@ -86,14 +86,14 @@ def test_a_robust_law_on_the_uncertain_study_plant_sampled_matches_numpy() -> No
     """Time-only terms (the disturbance), Coulomb friction and torque limits in the sampled loop."""
     from pathlib import Path
 
-    from nonholo.manipulator import robust_study
+    from nonholo.scenario import load_scenario
 
-    study = robust_study.load(Path(__file__).parents[2] / "scenarios" / "mm_robust.toml")
-    sc, law = study.scenario, study.laws["robust_damping"]
+    sc = load_scenario(Path(__file__).parents[2] / "scenarios" / "mm_robust.toml")
+    law = sc.laws["robust_damping"]
     kw = {"t_final": 0.2, "dt": 0.005, "delay": 0.01, "control_period": 0.01,
           "sensor": Sensor((0.001,) * 5, (0.002,) * 4, seed=3)}  # fmt: skip
-    fast = nh.simulate(study.plant, law, sc.reference, sc.q0, sc.V0, **kw)
-    slow = nh.simulate(study.plant, law, sc.reference, sc.q0, sc.V0, fast=False, **kw)
+    fast = nh.simulate(sc.plant, law, sc.reference, sc.q0, sc.V0, **kw)
+    slow = nh.simulate(sc.plant, law, sc.reference, sc.q0, sc.V0, fast=False, **kw)
     assert fast.info["kernel"] == "compiled" and slow.info["kernel"] == "numpy"
     for name in FIELDS:
         np.testing.assert_allclose(

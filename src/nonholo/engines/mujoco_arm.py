@@ -80,9 +80,9 @@ from nonholo.engines.mujoco import (
 from nonholo.manipulator.arm import Arm, Joint, PlanarArm, SpatialArm, rotation_rpy
 from nonholo.manipulator.model import MobileManipulator
 from nonholo.manipulator.references import WholeBodyReference
-from nonholo.manipulator.results import ManipulatorResult
 from nonholo.models.params import PlatformParams
 from nonholo.models.platform import Platform
+from nonholo.results import SimResult
 
 __all__ = [
     "EngineManipulatorResult",
@@ -345,8 +345,8 @@ def manipulator_from_definition(platform: dict[str, Any], arm: str) -> MobileMan
 
 # ---------------------------------------------------------------------------- results
 @dataclass(frozen=True, eq=False)
-class EngineManipulatorResult(_EngineDiagnostics, ManipulatorResult):
-    """A :class:`~nonholo.manipulator.ManipulatorResult` from the engine, with the platform's
+class EngineManipulatorResult(_EngineDiagnostics, SimResult):
+    """A mobile manipulator's :class:`~nonholo.SimResult` from the engine, with the platform's
     contact diagnostics (see :class:`~nonholo.engines.mujoco.EngineResult`).
 
     Attributes
@@ -602,7 +602,7 @@ class MujocoManipulator(MujocoPlatform):
         )
         info = self._run_info(run, control_period, output_every, seconds, diag, residuals, {})
         times, out_idx = run.times, run.out_idx
-        base = ManipulatorResult.from_arrays(
+        base = SimResult.from_arrays(
             times[out_idx], X, U, plant=mm, controller=controller, reference=reference, info=info
         )
         return EngineManipulatorResult(

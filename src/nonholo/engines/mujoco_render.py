@@ -6,7 +6,7 @@ that :meth:`nonholo.SimResult.save` stores), builds the same MJCF as
 chassis at the recorded pose, the wheels turned by the integral of their rolling speeds
 ``(v +- R w) / rho``), renders with a camera that follows the robot, and writes an MP4
 through ``ffmpeg`` when it is on ``PATH``, else a GIF through Pillow. A mobile manipulator's
-``result.npz`` (:meth:`nonholo.manipulator.ManipulatorResult.save`: ``joints`` and the saved
+``result.npz`` (:meth:`nonholo.SimResult.save`: ``joints`` and the saved
 ``arm`` definition) is replayed with its arm, from
 :func:`nonholo.engines.mujoco_arm.manipulator_mjcf`, at the recorded joint angles.
 

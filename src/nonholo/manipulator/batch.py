@@ -340,34 +340,18 @@ class ManipulatorBatch:
         return cls([_perturbed(first, rng) for _ in range(n)])
 
     # ------------------------------------------------------------------ closed loop
-    def simulate_closed_loop(
-        self,
-        controller: Any,
-        reference: Any,
-        q0: Any,
-        V0: Any = None,
-        *,
-        sensor: Any = None,
-        delay: float = 0.0,
-        **kwargs: Any,
-    ) -> Any:
-        """Whole-body closed loop of the N robots (:func:`nonholo.simulate`'s arguments).
-
-        ``q0`` must hold N rows, robot ``i`` starting from row ``i``; ``sensor`` and ``delay``
-        as for :meth:`MobileManipulator.simulate_closed_loop
-        <nonholo.manipulator.MobileManipulator.simulate_closed_loop>`.
+    def closed_loop(self, controller: Any, reference: Any, q0: Any) -> Any:
+        """The N robots' loop for :func:`nonholo.simulate`'s driver; ``q0`` must hold N rows
+        (robot ``i`` starts from row ``i``). Otherwise as
+        :meth:`MobileManipulator.closed_loop <nonholo.manipulator.MobileManipulator.closed_loop>`.
         """
-        from nonholo.manipulator.simulate import simulate_manipulator
-
         rows = np.shape(q0)
         if len(rows) != 2 or rows[0] != len(self.robots):
             raise ValueError(
                 f"q0 has shape {rows}: a batch of {len(self.robots)} manipulators needs one "
                 f"initial pose row per robot, shape ({len(self.robots)}, {self.n_q})"
             )
-        return simulate_manipulator(
-            self, controller, reference, q0, V0, sensor=sensor, delay=delay, **kwargs
-        )
+        return MobileManipulator.closed_loop(self, controller, reference, q0)  # type: ignore[arg-type]
 
 
 def _same_time_terms(a: Builder, b: Builder) -> bool:

@@ -704,28 +704,35 @@ class MobileManipulator:
         return None
 
     # ------------------------------------------------------------------ closed loop
-    def simulate_closed_loop(
-        self,
-        controller: Any,
-        reference: Any,
-        q0: Any,
-        V0: Any = None,
-        *,
-        sensor: Any = None,
-        delay: float = 0.0,
-        **kwargs: Any,
-    ) -> Any:
-        """Whole-body closed loop, called by :func:`nonholo.simulate` (its keyword arguments).
+    def closed_loop(self, controller: Any, reference: Any, q0: Any) -> Any:
+        """This plant's loop for :func:`nonholo.simulate`'s driver (its state layout).
 
-        See :func:`nonholo.manipulator.simulate.simulate_manipulator`; ``sensor`` and
-        ``delay`` are named here because :func:`nonholo.simulate` refuses them for a plant
-        whose loop does not say it takes them.
+        A :class:`~nonholo.manipulator.loop.ManipulatorLoop` on ``x = (q, nu, z)``; the driver
+        does the rest (validation, memory, compiled or numpy RK4, the result). ``q0`` is not
+        read here (a batch of robots checks its rows).
+
+        Raises
+        ------
+        ValueError
+            For a controller that is not a torque law, or a reference that is not a
+            :class:`~nonholo.manipulator.references.WholeBodyReference`.
         """
-        from nonholo.manipulator.simulate import simulate_manipulator
+        from nonholo.controllers.base import TorqueController
+        from nonholo.manipulator.loop import ManipulatorLoop
+        from nonholo.manipulator.references import WholeBodyReference
 
-        return simulate_manipulator(
-            self, controller, reference, q0, V0, sensor=sensor, delay=delay, **kwargs
-        )
+        del q0
+        if not isinstance(controller, TorqueController):
+            raise ValueError(
+                f"controller = {type(controller).__name__}: a MobileManipulator takes wheel and "
+                "joint torques; use WholeBodyIOL or DecentralizedTracking"
+            )
+        if not isinstance(reference, WholeBodyReference):
+            raise ValueError(
+                f"reference = {show(reference)}: must be a WholeBodyReference (an end-effector "
+                "reference, optionally with a reference cart for the platform)"
+            )
+        return ManipulatorLoop(self, controller)
 
     # ------------------------------------------------------------------ energy
     def kinetic_energy(self, q: np.ndarray, nu: np.ndarray) -> np.ndarray:
