@@ -95,9 +95,11 @@ __all__ = [
     "MonteCarloSettings",
     "Replay",
     "Sample",
+    "batch_records",
     "build_samples",
     "load_plan",
     "manipulator_metrics",
+    "per_robot_field",
     "plan_from_text",
     "read_samples",
     "replay",
@@ -493,6 +495,18 @@ def _stack(values: list[Any], annotation: str, where: str) -> Any:
     raise _NotStackable(where)
 
 
+def per_robot_field(obj: Any, name: str) -> bool:
+    """Whether the dataclass ``obj``'s field ``name`` takes one value per robot of a batch.
+
+    The fields :func:`stack_scenarios` stacks: annotated ``float | np.ndarray`` (one float per
+    robot), and set by the constructor.
+    """
+    f = next((f for f in dataclasses.fields(obj) if f.name == name), None)
+    return (
+        f is not None and f.init and _STACK_TYPES.get(str(f.type).replace("numpy.", "np.")) is float
+    )
+
+
 def stack_scenarios(scenarios: list[Scenario]) -> Scenario | None:
     """Combine single-robot scenarios into one batched scenario, or None if they differ in kind.
 
@@ -624,6 +638,26 @@ def _manipulator_record(
     return status, metrics
 
 
+def _platform_records(
+    t: np.ndarray, e: np.ndarray, metrics: dict[str, Any], dt: float, settings: MonteCarloSettings
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Status and metrics of one platform run (``e`` (T, 3)) or of a batch's (``e`` (N, T, 3)).
+
+    Elementwise over robots: robot i's values are those of its own rows, as its run alone
+    gives them.
+    """
+    pos = np.hypot(e[..., 0], e[..., 1])
+    late = np.max(pos[..., t >= settings.settle_by - 1e-9 * dt], axis=-1)
+    out = {k: np.asarray(v, dtype=float) for k, v in metrics.items()}
+    out["late_position_error"] = late
+    nan = np.any([np.isnan(v) for v in out.values()], axis=0)
+    diverged = nan | ~(out["max_position_error"] <= settings.diverge_above)
+    status = np.where(
+        diverged, "diverged", np.where(late > settings.tolerance, "not_settled", "ok")
+    )
+    return status, out
+
+
 def _record(
     res: SimResult | None, i: int | None, settings: MonteCarloSettings
 ) -> tuple[str, dict[str, Any]]:
@@ -633,20 +667,29 @@ def _record(
         return _manipulator_record(res, i, settings)
     metrics = {k: (v if i is None else v[i]) for k, v in res.metrics.items()}
     e = res.e if i is None else res.e[i]
-    pos = np.hypot(e[:, 0], e[:, 1])
-    late = pos[res.t >= settings.settle_by - 1e-9 * float(res.info["dt"])]
-    metrics["late_position_error"] = float(np.max(late))
-    values = [float(v) for v in metrics.values()]
-    if (
-        any(math.isnan(v) for v in values)
-        or not metrics["max_position_error"] <= settings.diverge_above
-    ):
-        status = "diverged"
-    elif metrics["late_position_error"] > settings.tolerance:
-        status = "not_settled"
-    else:
-        status = "ok"
-    return status, {k: float(v) for k, v in metrics.items()}
+    status, out = _platform_records(res.t, e, metrics, float(res.info["dt"]), settings)
+    return str(status), {k: float(v) for k, v in out.items()}
+
+
+def batch_records(
+    res: SimResult, settings: MonteCarloSettings
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """:func:`sample_record` of every robot of a batched run at once.
+
+    Returns
+    -------
+    (ndarray of str, dict of ndarray)
+        The statuses, shape (N,), and each metric's values, shape (N,): robot i's are
+        ``sample_record(res, i, settings)``'s (the same operations on its rows; a mobile
+        manipulator's run is taken robot by robot).
+    """
+    if res.has_arm:
+        rows = [_manipulator_record(res, i, settings) for i in range(res.info["n_robots"])]
+        keys = rows[0][1].keys()
+        return np.array([r[0] for r in rows]), {
+            k: np.array([r[1][k] for r in rows], dtype=float) for k in keys
+        }
+    return _platform_records(res.t, res.e, res.metrics, float(res.info["dt"]), settings)
 
 
 def sample_record(
@@ -654,8 +697,8 @@ def sample_record(
 ) -> tuple[str, dict[str, float]]:
     """Status (``ok``, ``not_settled``, ``diverged``) and metrics of robot ``i`` of a run.
 
-    What a Monte Carlo sample's record holds (``i = None``: a single run); for other batch
-    runs over the same draws (:mod:`nonholo.tune`).
+    What a Monte Carlo sample's record holds (``i = None``: a single run); for every robot
+    of a batch at once, :func:`batch_records`.
     """
     return _record(res, i, settings)
 
@@ -694,10 +737,14 @@ def run_task(task: tuple[str, list[int], Scenario, MonteCarloSettings]) -> dict[
             exc,
         )
         return {"retry": list(indices)}
+    status, metrics = batch_records(res, settings)
     out = {}
     for i, k in enumerate(indices):
-        status, metrics = _record(res, i, settings)
-        out[k] = {"status": status, "message": None, "metrics": _jsonable(metrics), "mode": "batch"}
+        robot = {name: float(v[i]) for name, v in metrics.items()}
+        out[k] = {
+            "status": str(status[i]), "message": None, "metrics": _jsonable(robot),
+            "mode": "batch",
+        }  # fmt: skip
     return {"records": out}
 
 

@@ -76,9 +76,10 @@ from nonholo.exceptions import ScenarioError, SimulationError
 from nonholo.montecarlo import (
     MonteCarloError,
     MonteCarloPlan,
+    batch_records,
     build_samples,
+    per_robot_field,
     plan_from_text,
-    sample_record,
     stack_scenarios,
 )
 from nonholo.results import _jsonable, atomic_write_bytes, atomic_write_text
@@ -405,8 +406,11 @@ def _check_stability(nominal: Scenario, gains: tuple[Gain, ...]) -> None:
             ) from None
 
 
-def with_gains(sc: Scenario, gains: Sequence[Gain], values: Sequence[float]) -> Scenario:
+def with_gains(sc: Scenario, gains: Sequence[Gain], values: Sequence[Any]) -> Scenario:
     """``sc`` with its controller's gains set (the law's own validation runs).
+
+    A value is a number, or (a batch ``sc`` of N robots, a gain that is not a vector element)
+    an array of N, one per robot.
 
     Raises
     ------
@@ -419,7 +423,7 @@ def with_gains(sc: Scenario, gains: Sequence[Gain], values: Sequence[float]) -> 
         target = _target(c, g.part)
         part = "kinematic" if target is not c else "torque"
         if g.index is None:
-            changes[part][g.key] = float(v)
+            changes[part][g.key] = float(v) if np.ndim(v) == 0 else np.asarray(v, dtype=float)
         else:
             vec = np.array(changes[part].get(g.key, getattr(target, g.key)), dtype=float)
             vec[g.index] = float(v)
@@ -639,7 +643,12 @@ def reach_floor(sc: Scenario, t: Any) -> np.ndarray:
 
 # ---------------------------------------------------------------------- the population
 class _Draws:
-    """The built draws of a plan (built once; candidates change the controller's gains only)."""
+    """The built draws of a plan, built once; candidates change the controller's gains only.
+
+    :meth:`tiled` stacks them once per population size: a generation then sets its
+    candidates' gains as per-robot arrays of the stacked law, instead of building and stacking
+    one scenario per robot.
+    """
 
     def __init__(self, plan: TunePlan, indices: Sequence[int]) -> None:
         self.indices = list(indices)
@@ -648,6 +657,18 @@ class _Draws:
         # once, not once per draw (the law's validation was 30 % of a generation's Python)
         first = self.scenarios[0].controller if self.scenarios else None
         self.shared_controller = all(_same(s.controller, first) for s in self.scenarios)
+        self._tiled: dict[int, Scenario | None] = {}
+
+    def tiled(self, reps: int) -> Scenario | None:
+        """The draws ``reps`` times over as one batch (robot ``r D + k`` is draw k), or None.
+
+        None when the draws do not stack (they differ in more than per-robot values).
+        """
+        if reps not in self._tiled:
+            if len(self._tiled) >= 4:  # a run uses two or three sizes
+                self._tiled.clear()
+            self._tiled[reps] = stack_scenarios(self.scenarios * reps)
+        return self._tiled[reps]
 
 
 def _same(a: Any, b: Any) -> bool:
@@ -665,6 +686,22 @@ def _same(a: Any, b: Any) -> bool:
             and all(_same(x, y) for x, y in zip(a, b, strict=True))
         )
     return bool(a == b)
+
+
+def _fill(out: dict[str, np.ndarray], rows: Any, res: Any, settings: Any) -> None:
+    """Write the records of every robot of ``res`` (a batch) into ``out`` at ``rows``."""
+    status, metrics = batch_records(res, settings)
+    diverged = status == "diverged"
+    out["status"][rows] = status
+    out["failed"][rows] = status != "ok"
+    for k in METRICS:
+        v = metrics.get(k)
+        if v is None:
+            out[k][rows] = DIVERGED_VALUE
+        else:
+            out[k][rows] = np.where(diverged | ~np.isfinite(v), DIVERGED_VALUE, v)
+    if res.tau is not None:
+        out["peak_command"][rows] = np.max(np.abs(res.tau), axis=(-2, -1))
 
 
 def _run_rows(
@@ -692,15 +729,49 @@ def _run_rows(
         _run_rows(scenarios[:half], rows[:half], oe, settings, out)
         _run_rows(scenarios[half:], rows[half:], oe, settings, out)
         return
-    command = np.max(np.abs(res.tau), axis=(-2, -1)) if res.tau is not None else None
-    for i, r in enumerate(rows):
-        status, metrics = sample_record(res, i, settings)
-        out["status"][r] = status
-        out["failed"][r] = status != "ok"
-        for k in METRICS:
-            v = metrics.get(k, math.nan)
-            out[k][r] = DIVERGED_VALUE if status == "diverged" or not math.isfinite(v) else v
-        out["peak_command"][r] = command[i] if command is not None else math.nan
+    _fill(out, rows, res, settings)
+
+
+def _scenarios(plan: TunePlan, values: np.ndarray, draws: _Draws) -> list[Scenario]:
+    """One scenario per robot: every candidate (rows of ``values``) on every draw."""
+    if draws.shared_controller:
+        laws = [with_gains(draws.scenarios[0], plan.gains, v).controller for v in values]
+        return [dataclasses.replace(sc, controller=c) for c in laws for sc in draws.scenarios]
+    return [with_gains(sc, plan.gains, v) for v in values for sc in draws.scenarios]
+
+
+def _per_robot_gains(plan: TunePlan, draws: _Draws) -> bool:
+    """Whether every tuned gain can take one value per robot (else: a batch per candidate)."""
+    c = draws.scenarios[0].controller
+    return all(g.index is None and per_robot_field(_target(c, g.part), g.key) for g in plan.gains)
+
+
+def _run_candidates(
+    plan: TunePlan, values: np.ndarray, draws: _Draws, first: int, oe: int, out: dict
+) -> None:
+    """Candidates ``values`` (C, P) on every draw as one batch, into ``out`` from row ``first``.
+
+    The draws stacked once (:meth:`_Draws.tiled`), the candidates' gains set as per-robot
+    arrays (each repeated over the D draws); a batch that does not stack, or fails (a robot
+    left the finite numbers), runs robot by robot as :func:`_run_rows` does.
+    """
+    C, D = values.shape[0], len(draws.scenarios)
+    rows = slice(first, first + C * D)
+    batch = draws.tiled(C)
+    if batch is not None:
+        gains = values[0] if C == 1 else [np.repeat(v, D) for v in values.T]
+        sc = with_gains(batch, plan.gains, gains)
+        sc = dataclasses.replace(sc, sim={**sc.sim, "output_every": oe})
+        try:
+            res = sc.run()
+        except (SimulationError, ValueError) as exc:
+            log.info("the batch of candidates %d..%d failed (%s): robot by robot", first // D,
+                     first // D + C - 1, exc)  # fmt: skip
+        else:
+            _fill(out, rows, res, plan.mc.settings)
+            return
+    _run_rows(_scenarios(plan, values, draws), list(range(rows.start, rows.stop)), oe,
+              plan.mc.settings, out)  # fmt: skip
 
 
 def _batch_rows(sc: Scenario, n_out: int) -> int:
@@ -727,22 +798,25 @@ def evaluate(
     values = np.atleast_2d(np.asarray(values, dtype=float))
     C, D = values.shape[0], len(draws.scenarios)
     oe = plan.output_every if output_every is None else output_every
-    if draws.shared_controller:
-        laws = [with_gains(draws.scenarios[0], plan.gains, v).controller for v in values]
-        scenarios = [dataclasses.replace(sc, controller=c) for c in laws for sc in draws.scenarios]
-    else:
-        scenarios = [with_gains(sc, plan.gains, v) for v in values for sc in draws.scenarios]
     out: dict[str, np.ndarray] = {k: np.full(C * D, math.nan) for k in (*METRICS, "peak_command")}
     out["failed"] = np.zeros(C * D, dtype=bool)
     out["status"] = np.empty(C * D, dtype=object)
-    sim = scenarios[0].sim
+    sim = draws.scenarios[0].sim
     n_out = round(sim["t_final"] / sim["dt"]) // oe + 2
-    size = _batch_rows(scenarios[0], n_out)
-    n_batches = -(-len(scenarios) // size)
-    size = -(-len(scenarios) // n_batches)  # equal batches
-    for start in range(0, len(scenarios), size):
-        rows = list(range(start, min(start + size, len(scenarios))))
-        _run_rows([scenarios[r] for r in rows], rows, oe, plan.mc.settings, out)
+    size = _batch_rows(draws.scenarios[0], n_out)
+    if size >= D:  # whole candidates a batch (equal batches)
+        per = size // D if _per_robot_gains(plan, draws) else 1
+        n_batches = -(-C // per)
+        per = -(-C // n_batches)
+        for c in range(0, C, per):
+            _run_candidates(plan, values[c : c + per], draws, c * D, oe, out)
+    else:  # a candidate's draws exceed a batch: equal batches of robots
+        scenarios = _scenarios(plan, values, draws)
+        n_batches = -(-len(scenarios) // size)
+        size = -(-len(scenarios) // n_batches)
+        for start in range(0, len(scenarios), size):
+            rows = list(range(start, min(start + size, len(scenarios))))
+            _run_rows([scenarios[r] for r in rows], rows, oe, plan.mc.settings, out)
     return {k: v.reshape(C, D) for k, v in out.items()}
 
 
