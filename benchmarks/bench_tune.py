@@ -1,19 +1,28 @@
-"""One generation of ``nonholo tune``: the population as one batch against a batch per candidate.
+"""One generation of ``nonholo tune``: where its time goes, and the previous way against today's.
 
 ``scenarios/robust_circle.toml`` (horizon cut to ``--t-final``), controller ``--controller``,
-gains k1, k2, ky, k4: ``--population`` candidates x ``--draws`` draws. A generation is timed
-both ways in the same process, ``--repeat`` times alternately (the minimum of each is
-reported), after a warm-up that compiles both batch shapes: as
-:func:`nonholo.tune.evaluate` runs it (candidates x draws stacked into one population), and
-as one :func:`~nonholo.tune.evaluate` call per candidate (the same work in ``population``
-batches). Reported: both wall times, robot-steps per second, their ratio, and the time of the
-full-size search (51 populations) extrapolated from the population rate. Speed is measured,
-never asserted; the metrics of both ways are checked equal bit for bit.
+gains k1, k2, ky, k4: ``--population`` candidates x ``--draws`` draws, recorded every 10th
+step as the search records. Timed in the same process, ``--repeat`` times alternately (the
+minimum of each is reported), after a warm-up that compiles the loop:
+
+* **generation**: :func:`nonholo.tune.evaluate` as the search runs it (the draws stacked once
+  per population size, the candidates' gains set as per-robot arrays of the stacked law,
+  every robot's records taken at once by :func:`nonholo.montecarlo.batch_records`);
+* **previous way**: what ``evaluate`` did before: one scenario per robot (candidate x draw),
+  stacked every generation, records taken robot by robot (``sample_record``);
+* **compiled batch**: the generation's batch run alone (``Scenario.run``: the compiled loop,
+  its packing, the disturbance's table on the half-step grid and the result's copies; no
+  records), and the loop's share of it (``res.info["seconds"]``);
+* **one disturbance seed**: the same batch with every robot on draw 0's disturbance seed (as
+  ``benchmarks/bench_core.py``'s robust_circle batch): the cost of one seed per draw.
+
+Reported: wall times, robot-steps per second (steps = t_final / dt), the ratios, and the full
+search (51 populations) extrapolated from a generation. Speed is measured, never asserted;
+the records of both ways are checked equal bit for bit.
 
 Usage::
 
     python benchmarks/bench_tune.py                      # 16 x 50 draws, 20 s
-    python benchmarks/bench_tune.py --t-final 5          # 16 x 50 draws, 5 s
     python benchmarks/bench_tune.py --draws 200          # the issue's population: 16 x 200
     python benchmarks/bench_tune.py --quick              # 8 x 10 draws, 2 s
 """
@@ -21,14 +30,41 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import math
 import time
 from pathlib import Path
 
 import numpy as np
 
-from nonholo.tune import _Draws, evaluate, search_indices, tune_from_text
+from nonholo.montecarlo import sample_record, stack_scenarios
+from nonholo.tune import (
+    METRICS,
+    TunePlan,
+    _Draws,
+    _scenarios,
+    evaluate,
+    search_indices,
+    tune_from_text,
+    with_gains,
+)
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "robust_circle.toml"
+
+
+def previous_way(plan: TunePlan, values: np.ndarray, draws: _Draws) -> np.ndarray:
+    """``evaluate`` before the draws were stacked once: a scenario a robot, records one by one."""
+    scenarios = _scenarios(plan, values, draws)
+    stacked = stack_scenarios(scenarios)
+    stacked = dataclasses.replace(stacked, sim={**stacked.sim, "output_every": plan.output_every})
+    res = stacked.run()
+    out = {k: np.full(len(scenarios), math.nan) for k in METRICS}
+    for i in range(len(scenarios)):
+        status, metrics = sample_record(res, i, plan.mc.settings)
+        for k in METRICS:
+            v = metrics.get(k, math.nan)
+            out[k][i] = 1e6 if status == "diverged" or not math.isfinite(v) else v
+    return out["rms_position_error"].reshape(values.shape[0], -1)
 
 
 def main() -> None:
@@ -52,27 +88,55 @@ def main() -> None:
     draws = _Draws(plan, search_indices(plan))
     rng = np.random.default_rng(0)
     values = plan.nominal * 10.0 ** rng.uniform(-0.3, 0.3, (args.population, len(plan.gains)))
-    evaluate(plan, values[:2], draws)  # compile: the population's batch shape ...
-    evaluate(plan, values[:1], draws)  # ... and a candidate's
-    t_pop = t_each = float("inf")
+    D = args.draws
+    batch = with_gains(
+        draws.tiled(args.population), plan.gains, [np.repeat(v, D) for v in values.T]
+    )
+    batch = dataclasses.replace(batch, sim={**batch.sim, "output_every": plan.output_every})
+    dist = batch.plant.disturbance
+    one_seed = dataclasses.replace(
+        batch,
+        plant=dataclasses.replace(
+            batch.plant, disturbance=dataclasses.replace(dist, seed=int(np.ravel(dist.seed)[0]))
+        ),
+    )
+    evaluate(plan, values, draws)  # compile (the population's batch shape) and warm up
+    one_seed.run()
+    best = dict.fromkeys(("generation", "previous", "batch", "loop", "one_seed", "one_loop"), 1e9)
     for _ in range(args.repeat):  # alternated, the minimum of each: the load of a shared machine
         t0 = time.perf_counter()
-        together = evaluate(plan, values, draws)
-        t_pop = min(t_pop, time.perf_counter() - t0)
+        now = evaluate(plan, values, draws)
+        best["generation"] = min(best["generation"], time.perf_counter() - t0)
         t0 = time.perf_counter()
-        apart = [evaluate(plan, v, draws) for v in values]
-        t_each = min(t_each, time.perf_counter() - t0)
-    for c, rec in enumerate(apart):
-        assert np.array_equal(rec["rms_position_error"][0], together["rms_position_error"][c])
+        before = previous_way(plan, values, draws)
+        best["previous"] = min(best["previous"], time.perf_counter() - t0)
+        for key, sc in (("batch", batch), ("one_seed", one_seed)):
+            sc = dataclasses.replace(sc)  # a new object: packed and tabulated anew, as a generation
+            t0 = time.perf_counter()
+            res = sc.run()
+            best[key] = min(best[key], time.perf_counter() - t0)
+            loop = "loop" if key == "batch" else "one_loop"
+            best[loop] = min(best[loop], res.info["seconds"])
+    assert np.array_equal(now["rms_position_error"], before)
     steps = round(args.t_final / float(plan.mc.nominal.sim["dt"]))
-    robot_steps = args.population * args.draws * steps
-    print(f"{args.controller}: {args.population} candidates x {args.draws} draws x {steps} steps")
-    print("| way | wall (s) | M robot-steps/s |\n|---|---:|---:|")
-    print(f"| population, one batch | {t_pop:.2f} | {robot_steps / t_pop / 1e6:.3g} |")
-    print(f"| one batch per candidate | {t_each:.2f} | {robot_steps / t_each / 1e6:.3g} |")
-    print(f"ratio (per candidate / population): {t_each / t_pop:.3g}")
-    full = 51 * 16 * 200 * 4000 / (robot_steps / t_pop)
-    print(f"50 generations x 16 x 200 draws x 4000 steps at the population rate: {full:.0f} s")
+    robot_steps = args.population * D * steps
+    print(f"{args.controller}: {args.population} candidates x {D} draws x {steps} steps, "
+          f"every {plan.output_every}th step recorded")  # fmt: skip
+    print("| what | wall (s) | M robot-steps/s |\n|---|---:|---:|")
+    rows = (
+        ("generation (evaluate)", "generation"),
+        ("previous way (a scenario a robot, stacked each generation)", "previous"),
+        ("compiled batch alone (Scenario.run)", "batch"),
+        ("... of which simulate's integration (info['seconds'])", "loop"),
+        ("the batch with one disturbance seed for every robot", "one_seed"),
+        ("... of which simulate's integration", "one_loop"),
+    )
+    for label, key in rows:
+        print(f"| {label} | {best[key]:.2f} | {robot_steps / best[key] / 1e6:.3g} |")
+    print(f"ratio previous / generation: {best['previous'] / best['generation']:.3g}")
+    print(f"compiled batch / generation: {best['batch'] / best['generation']:.3g}")
+    full = 51 * best["generation"] * (16 * 200 * 4000) / robot_steps
+    print(f"50 generations x 16 x 200 draws x 4000 steps at this generation's rate: {full:.0f} s")
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from nonholo.cli import main
-from nonholo.montecarlo import build_samples, run_task
+from nonholo.montecarlo import batch_records, build_samples, run_task, sample_record
 from nonholo.scenario import load_scenario, parse_scenario
 from nonholo.tune import (
     TuneError,
@@ -167,6 +167,46 @@ def test_every_candidate_sees_the_same_draws_and_a_robot_equals_its_own_run():
     mc = run_task(("single", [0], s0.scenario, plan.mc.settings))["records"][0]
     shipped = evaluate(plan, plan.nominal, draws)
     assert mc["metrics"]["rms_position_error"] == shipped["rms_position_error"][0, 0]
+
+
+def test_batch_records_are_each_robots_sample_record():
+    plan = _plan(draws=5)
+    draws = _Draws(plan, search_indices(plan))
+    tiled = draws.tiled(2)  # the draws twice over, as a population of two candidates runs them
+    assert tiled.q0.shape == (10, 3)
+    assert np.array_equal(tiled.q0[5:], tiled.q0[:5])
+    res = tiled.run()
+    late = batch_records(res, plan.mc.settings)[1]["late_position_error"]
+    # a tolerance between the robots' late errors: some settle, some do not
+    settings = dataclasses.replace(plan.mc.settings, tolerance=float(np.median(late[:5])))
+    status, metrics = batch_records(res, settings)
+    assert {"ok", "not_settled"} <= set(status.tolist())
+    for i in range(10):
+        alone_status, alone = sample_record(res, i, settings)
+        assert alone_status == status[i]
+        assert alone.keys() == metrics.keys()
+        assert all(alone[k] == metrics[k][i] for k in alone)  # bit for bit
+
+
+@pytest.mark.slow
+def test_a_vector_gain_runs_a_batch_per_candidate_and_equals_the_single_runs():
+    """adaptation_gains[1] is no per-robot field: each candidate's draws are one batch."""
+    plan = tune_from_text(
+        TEXT, "t.toml", "adaptive", ["adaptation_gains[1]", "k4"], draws=2, held_out=1,
+        output_every=1,
+    )  # fmt: skip
+    draws = _Draws(plan, search_indices(plan))
+    values = np.array([[0.5, 8.0], [4.0, 20.0]])
+    rec = evaluate(plan, values, draws)
+    for c, v in enumerate(values):
+        raw = tomllib.loads(dumps_toml(tuned_raw(plan, v)))
+        for k in draws.indices:
+            single, _ = sample_raw(raw, plan.mc.uncertain, sample_sequence(plan.seed, k))
+            sc = parse_scenario(single, "tuned")
+            assert sc.controller.adaptation_gains[1] == v[0]
+            alone = run_task(("single", [k], sc, plan.mc.settings))["records"][k]
+            assert alone["metrics"]["rms_position_error"] == rec["rms_position_error"][c, k]
+            assert alone["metrics"]["peak_torque"] == rec["peak_torque"][c, k]
 
 
 def test_tuned_scenario_writes_and_reads_back_as_the_same_content():
