@@ -10,9 +10,10 @@ minimum of each is reported), after a warm-up that compiles the loop:
   every robot's records taken at once by :func:`nonholo.montecarlo.batch_records`);
 * **previous way**: what ``evaluate`` did before: one scenario per robot (candidate x draw),
   stacked every generation, records taken robot by robot (``sample_record``);
-* **compiled batch**: the generation's batch run alone (``Scenario.run``: the compiled loop,
-  its packing, the disturbance's table on the half-step grid and the result's copies; no
-  records), and the loop's share of it (``res.info["seconds"]``);
+* **compiled batch**: the generation's batch run alone (``Scenario.run`` with a new law object,
+  as a generation has: the compiled loop, its packing, the disturbance's table on the
+  half-step grid and the result's copies; no records), and the share of ``simulate``'s
+  integration in it (``res.info["seconds"]``: packing, table and loop);
 * **one disturbance seed**: the same batch with every robot on draw 0's disturbance seed (as
   ``benchmarks/bench_core.py``'s robust_circle batch): the cost of one seed per draw.
 
@@ -111,7 +112,9 @@ def main() -> None:
         before = previous_way(plan, values, draws)
         best["previous"] = min(best["previous"], time.perf_counter() - t0)
         for key, sc in (("batch", batch), ("one_seed", one_seed)):
-            sc = dataclasses.replace(sc)  # a new object: packed and tabulated anew, as a generation
+            # a new law object, as a generation has: the loop is packed and the disturbance
+            # tabulated anew (a run again with the same objects reuses both)
+            sc = dataclasses.replace(sc, controller=dataclasses.replace(sc.controller))
             t0 = time.perf_counter()
             res = sc.run()
             best[key] = min(best[key], time.perf_counter() - t0)

@@ -169,6 +169,7 @@ def test_every_candidate_sees_the_same_draws_and_a_robot_equals_its_own_run():
     assert mc["metrics"]["rms_position_error"] == shipped["rms_position_error"][0, 0]
 
 
+@pytest.mark.slow
 def test_batch_records_are_each_robots_sample_record():
     plan = _plan(draws=5)
     draws = _Draws(plan, search_indices(plan))

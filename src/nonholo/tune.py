@@ -21,12 +21,19 @@ Objective
     :data:`DIVERGED_VALUE`.
 
 Execution
-    Every generation's candidates x draws are one population of robots (candidate-major),
-    stacked into one batch (:func:`nonholo.montecarlo.stack_scenarios`: per-robot gains and
-    plant parameters) and run by the compiled core; batches are split only to bound memory
-    (:data:`MAX_BATCH_BYTES`), or per candidate where a gain is not a per-robot field. The
-    search records every ``output_every``-th step (default 10): the metrics are those of the
-    recorded samples, as in ``nonholo montecarlo``. The held-out validation records every step.
+    Every generation's candidates x draws are one population of robots (candidate-major) run
+    as one batch by the compiled core. The draws are built and stacked once
+    (:func:`nonholo.montecarlo.stack_scenarios` of the draws repeated once per candidate,
+    kept per population size: per-robot plant parameters, seeds and initial states); a
+    generation only sets its candidates' gains on the stacked law as per-robot arrays (each
+    candidate's value repeated over the D draws) and takes every robot's status and metrics
+    at once (:func:`nonholo.montecarlo.batch_records`). Batches are split only to bound memory
+    (:data:`MAX_BATCH_BYTES`), or per candidate where a gain is not a per-robot field (a
+    vector element); a batch that fails (a robot left the finite numbers) is run again by
+    bisection down to the robot. Robot (c, k) equals sample k of the tuned scenario run alone,
+    bit for bit. The search records every ``output_every``-th step (default 10): the metrics
+    are those of the recorded samples, as in ``nonholo montecarlo``. The held-out validation
+    records every step.
 
 Optimiser
     :func:`scipy.optimize.differential_evolution` with ``vectorized=True`` (one call per
