@@ -16,7 +16,11 @@ error, and the share of the integral of the squared error made before 2 s, of
   (``--hold`` steps each) with the gradient of a discrete adjoint (explicit Euler at the
   scenario's 5 ms). The error after the horizon is counted as zero, so the RMS over 20 s is
   ``sqrt(J / 20)``. A local optimiser started from the shipped sliding-mode law's torques: it
-  shows what perfect foresight buys, it does not prove a minimum.
+  shows what perfect foresight buys, it does not prove a minimum. With ``--starts S`` each
+  draw is optimised alone from S starts (the law's torques, zero torque, then seeded uniform
+  ones in the box), the best kept per draw, and printed: each start's cost, the projected
+  gradient's largest entry at its end (zero exactly at a KKT point of the box) and whether
+  L-BFGS-B converged or hit ``--maxiter``: numerical evidence of the minimum, not a proof.
 * :func:`nonholo.tune.reach_floor`, the proved (loose) bound of the acceleration limit.
 
 It also checks its own dynamics: the Euler model driven by the sliding-mode law's delivered
@@ -26,6 +30,7 @@ Usage::
 
     python benchmarks/tune_floor.py --figure docs/figures/robustness/tune_floor.png
     python benchmarks/tune_floor.py --quick      # 10 draws, 100 optimiser iterations
+    python benchmarks/tune_floor.py --laws sliding_mode --limits 3 --starts 3 --maxiter 2000
 """
 
 from __future__ import annotations
@@ -151,6 +156,49 @@ def open_loop_optimum(U0, X0, P, p_r, h, hold, geom, limit, maxiter, sub):
     return cost, err, res
 
 
+def projected_gradient(u, g, limit):
+    """The projected gradient of a box-bounded problem: zero exactly at a KKT point."""
+    return u - np.clip(u - g, -limit, limit)
+
+
+def multistart_optimum(U0, X0, P, p_r, h, hold, geom, limit, maxiter, sub, starts, seed=0):
+    """Each draw alone from ``starts`` starts: the law's torques, zero, then seeded uniform ones.
+
+    Returns the best cost per draw, its error (N, K+1), and per start and draw the cost, the
+    projected gradient's largest entry at the end, and whether L-BFGS-B reported convergence
+    (not its iteration limit).
+    """
+    rng = np.random.default_rng(seed)
+    N = X0.shape[0]
+    U0 = np.clip(np.asarray(U0, dtype=float), -limit, limit)
+    cost = np.full((starts, N), np.inf)
+    pg = np.full((starts, N), np.inf)
+    converged = np.zeros((starts, N), dtype=bool)
+    best_err = np.zeros((N, p_r.shape[0]))
+    for n in range(N):
+        one = (X0[n : n + 1], P[n : n + 1])
+        for s in range(starts):
+            start = (
+                U0[n] if s == 0 else np.zeros_like(U0[n]) if s == 1
+                else rng.uniform(-limit, limit, U0[n].shape)
+            )  # fmt: skip
+            c, e, res = open_loop_optimum(
+                start[None], *one, p_r, h, hold, geom, limit, maxiter, sub
+            )
+            _, g, _ = cost_and_gradient(res.x, *one, p_r, h, hold, geom, sub=sub)
+            cost[s, n] = c[0]
+            pg[s, n] = np.max(np.abs(projected_gradient(res.x, g, limit)))
+            converged[s, n] = res.status == 0
+            if c[0] <= cost[: s + 1, n].min():
+                best_err[n] = e[0]
+        print(
+            f"    draw {n}: J per start {[f'{x:.6g}' for x in cost[:, n]]}, projected gradient "
+            f"{[f'{x:.1e}' for x in pg[:, n]]}, converged {converged[:, n].tolist()}",
+            flush=True,
+        )
+    return cost.min(axis=0), best_err, cost, pg, converged
+
+
 # ---------------------------------------------------------------------- the closed loops
 def _oracle(sc, kinematic, saturated: bool):
     p = sc.plant
@@ -174,6 +222,18 @@ def main() -> None:
     ap.add_argument("--maxiter", type=int, default=400)
     ap.add_argument("--optimise", type=int, default=20, help="draws given the optimum [20]")
     ap.add_argument("--sub", type=int, default=2, help="Euler substeps of a 5 ms step [2]")
+    ap.add_argument(
+        "--starts",
+        type=int,
+        default=1,
+        help="optimise each draw alone from this many starts (law, zero, random) [1: all at once]",
+    )
+    ap.add_argument(
+        "--laws",
+        default="sliding_mode,robust_damping,adaptive",
+        help="closed loops to run (sliding_mode is needed for the optimum's start)",
+    )
+    ap.add_argument("--limits", default="2.5,3", help="torque boxes of the optimum: 2.5 and/or 3")
     ap.add_argument("--figure", type=Path)
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
@@ -197,6 +257,8 @@ def main() -> None:
     print("|---|---:|---:|---:|---:|")
     laws, plans = {}, {}
     for law, tuned in TUNED.items():
+        if law not in args.laws.split(","):
+            continue
         plan = plans[law] = load_tune(
             SCENARIO, law, PARAMS, draws=args.draws, held_out=args.held_out
         )
@@ -237,11 +299,31 @@ def main() -> None:
         f"model check: |e_Euler - e_law| max {gap.max():.2e} m, RMS {np.sqrt(np.mean(gap**2)):.2e} m"
     )
     U0 = res.tau_motor[hard, : K : args.hold]
-    for limit, label in ((2.5, "2.5 N m, no disturbance"), (3.0, "3 N m (limit + disturbance)")):
-        _, e, opt = open_loop_optimum(
-            U0, X0, P, p_r, h, args.hold, geom, limit, args.maxiter, args.sub
-        )
-        print(f"  optimiser ({label}): {opt.nit} iterations, {opt.message}", flush=True)
+    cases = {2.5: "2.5 N m, no disturbance", 3.0: "3 N m (limit + disturbance)"}
+    for limit in (float(x) for x in args.limits.split(",")):
+        label = cases[limit]
+        if args.starts > 1:  # each draw alone, from several starts, to convergence
+            _, e, cost, pg, conv = multistart_optimum(
+                U0, X0, P, p_r, h, args.hold, geom, limit, args.maxiter, args.sub, args.starts
+            )
+            best = cost.min(axis=0)
+            at = np.argmin(cost, axis=0)
+            spread = (cost - best) / best
+            print(
+                f"  optimiser ({label}), {args.starts} starts a draw: converged "
+                f"{conv.sum()} of {conv.size} runs; at each draw's best: projected gradient "
+                f"max {pg[at, np.arange(best.size)].max():.2e}, converged "
+                f"{conv[at, np.arange(best.size)].sum()} of {best.size} draws; start whose "
+                f"result is best: {np.bincount(at, minlength=args.starts).tolist()}; cost above "
+                f"the best per start, largest over draws: "
+                f"{[f'{x:.1e}' for x in spread.max(axis=1)]}",
+                flush=True,
+            )
+        else:
+            _, e, opt = open_loop_optimum(
+                U0, X0, P, p_r, h, args.hold, geom, limit, args.maxiter, args.sub
+            )
+            print(f"  optimiser ({label}): {opt.nit} iterations, {opt.message}", flush=True)
         full = floor.copy()
         full[hard] = 0.0
         full[hard, : K + 1] = e
