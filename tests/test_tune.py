@@ -288,6 +288,10 @@ def _cli(tmp_path, *args, text=TEXT):
         ),
         (["--controller", "robust_damping", "--params", "k4", "--draws", "0"], "--draws = 0"),
         (["--controller", "robust_damping", "--params", "k4", "--statistic", "max"], "--statistic"),
+        (
+            ["--controller", "robust_damping", "--params", "k4", "--metric", "actuator_energy"],
+            "--metric 'actuator_energy': must be one of",
+        ),
     ],
 )
 def test_cli_refuses_bad_input_with_exit_2_and_writes_nothing(tmp_path, capsys, args, message):

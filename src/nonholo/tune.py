@@ -117,7 +117,9 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: Metrics an objective can use (``nonholo montecarlo``'s, of the recorded samples).
+#: Metrics an objective can use (``nonholo montecarlo``'s, of the recorded samples). Not
+#: ``actuator_energy`` (``nonholo compare``'s): no Monte Carlo record holds it, so it was a
+#: constant objective.
 METRICS = (
     "rms_position_error",
     "max_position_error",
@@ -126,7 +128,6 @@ METRICS = (
     "rms_heading_error",
     "peak_torque",
     "rms_torque",
-    "actuator_energy",
 )
 STATISTICS = ("mean", "quantile", "cvar")
 #: The metric of a draw that diverged (non-finite, or beyond ``diverge_above``).
@@ -702,11 +703,10 @@ def _fill(out: dict[str, np.ndarray], rows: Any, res: Any, settings: Any) -> Non
     out["status"][rows] = status
     out["failed"][rows] = status != "ok"
     for k in METRICS:
-        v = metrics.get(k)
-        if v is None:
-            out[k][rows] = DIVERGED_VALUE
-        else:
-            out[k][rows] = np.where(diverged | ~np.isfinite(v), DIVERGED_VALUE, v)
+        v = metrics.get(k)  # a kinematic plant has no torque metrics
+        out[k][rows] = (
+            DIVERGED_VALUE if v is None else np.where(diverged | ~np.isfinite(v), DIVERGED_VALUE, v)
+        )
     if res.tau is not None:
         out["peak_command"][rows] = np.max(np.abs(res.tau), axis=(-2, -1))
 
