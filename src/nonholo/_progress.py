@@ -23,9 +23,10 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from types import TracebackType
-from typing import IO, Any, TypeVar
+from typing import IO, TYPE_CHECKING, Any, TypeVar
 
-from tqdm import tqdm
+if TYPE_CHECKING:  # tqdm is imported only when a bar or a note is drawn (a terminal)
+    from tqdm import tqdm
 
 __all__ = [
     "QUIET_ENV",
@@ -115,6 +116,8 @@ def note(message: str, stream: IO[str] | None = None) -> None:
     """
     stream = sys.stderr if stream is None else stream
     if shown(stream):
+        from tqdm import tqdm
+
         tqdm.write(message, file=stream)
     else:
         log.info("%s", message)
@@ -213,6 +216,8 @@ class Progress:
         self.bar: tqdm[Any] | None = None
         _OPEN.append(self)
         if shown(self.stream):
+            from tqdm import tqdm
+
             self.bar = tqdm(
                 total=self.total,
                 desc=desc,

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import importlib.metadata
+import importlib.util
 import os
 import sys
 from collections.abc import Callable
@@ -77,17 +77,57 @@ def cache_dir() -> Path:
 
 @functools.cache
 def _source_key() -> str:
-    """Hash of nonholo's source files and numba's version (the numba cache's directory key)."""
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256()
+    """Hash of nonholo's source files and numba's version (the numba cache's directory key).
+
+    Computed before numba is imported (its cache directory must be set first), and cheaply:
+    numba's version comes from its ``_version.py`` (version and revision), found without
+    importing numba or reading package metadata (``importlib.metadata`` scans every installed
+    distribution, a noticeable part of a warm first run).
+    """
+    return source_hash(Path(__file__).resolve().parents[1], _numba_stamp())
+
+
+def _numba_stamp() -> bytes:
+    """What identifies the installed numba: its ``_version.py``, else its location and times."""
     try:
-        h.update(importlib.metadata.version("numba").encode())
-    except importlib.metadata.PackageNotFoundError:
-        h.update(b"no numba")
+        spec = importlib.util.find_spec("numba")
+    except (ImportError, ValueError):
+        spec = None
+    if spec is None or not spec.submodule_search_locations:
+        return b"no numba"
+    folder = Path(next(iter(spec.submodule_search_locations)))
+    try:
+        return (folder / "_version.py").read_bytes()
+    except OSError:  # a source checkout: its version is computed at import; use the files' times
+        init = folder / "__init__.py"
+        try:
+            st = init.stat()
+        except OSError:
+            return str(folder).encode()
+        return f"{init}:{st.st_mtime_ns}:{st.st_size}".encode()
+
+
+def source_hash(root: Path, salt: bytes = b"") -> str:
+    """Hash of every ``*.py`` under ``root`` (relative names and contents), Python and ``salt``.
+
+    Parameters
+    ----------
+    root : Path
+        The package directory (nonholo's own, for :func:`_source_key`).
+    salt : bytes
+        What else the key depends on (numba's version stamp).
+
+    Returns
+    -------
+    str
+        16 hex digits; any changed, added, removed or renamed source file changes it.
+    """
+    h = hashlib.sha256(salt)
     h.update(sys.version.encode())
     for path in sorted(root.rglob("*.py")):
         h.update(str(path.relative_to(root)).encode())
-        h.update(path.read_bytes())
+        h.update(len(data := path.read_bytes()).to_bytes(8, "little"))
+        h.update(data)
     return h.hexdigest()[:16]
 
 

@@ -42,7 +42,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import minimize
 
 from nonholo._validation import as_param, check_param, show
 from nonholo.controllers.base import KinematicController, TorqueController, TorqueOutput
@@ -70,6 +69,8 @@ def max_manipulability_posture(model: MobileManipulator) -> np.ndarray:
     def cost(qa: np.ndarray) -> float:
         q = np.concatenate([np.zeros(3), qa])
         return -float(model.manipulability(q))
+
+    from scipy.optimize import minimize  # lazy: scipy.optimize costs ~1 s to import
 
     best = None
     for start in (0.6, 0.75, 0.9):
