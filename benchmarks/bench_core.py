@@ -158,14 +158,21 @@ def main(argv: list[str] | None = None) -> int:
         row(f"robust_circle, {name}, batch {n_rc} x 5 s ({res.info['kernel']})", ours / c_batch,
             target, f"{ours / 1e6:.2f} vs C {c_batch / 1e6:.1f} M robot-steps/s")  # fmt: skip
 
-    # 5. first run in a fresh process: empty and warm cache, against a bare import
+    # 5. first run in a fresh process: empty and warm cache, against a bare import. Without
+    # PYTHONDONTWRITEBYTECODE (an installed package has its bytecode; with it, an editable
+    # install recompiles nonholo's sources in every process while the baseline's libraries
+    # load theirs); one warm-up process each first (bytecode written, the page cache filled).
+    # benchmarks/bench_startup.py splits these runs into import, numba and compile times.
     env = dict(os.environ)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     cold = Path(tempfile.mkdtemp())
     env["NONHOLO_CACHE_DIR"] = str(cold)
     env.pop("NUMBA_CACHE_DIR", None)
     code = (f"from nonholo.scenario import load_scenario; "
             f"load_scenario({str(ROOT / 'scenarios' / 'robust_circle.toml')!r}).run()")  # fmt: skip
     bare = "import numpy, scipy, matplotlib; matplotlib.use('Agg'); import matplotlib.pyplot"
+    fresh_process(bare, env)
+    fresh_process("import nonholo.scenario", env)
     t_bare = float(np.median([fresh_process(bare, env) for _ in range(3)]))
     t_cold = fresh_process(code, env)
     t_warm = float(np.median([fresh_process(code, env) for _ in range(3)]))
