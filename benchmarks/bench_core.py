@@ -173,9 +173,12 @@ def main(argv: list[str] | None = None) -> int:
     bare = "import numpy, scipy, matplotlib; matplotlib.use('Agg'); import matplotlib.pyplot"
     fresh_process(bare, env)
     fresh_process("import nonholo.scenario", env)
-    t_bare = float(np.median([fresh_process(bare, env) for _ in range(3)]))
     t_cold = fresh_process(code, env)
-    t_warm = float(np.median([fresh_process(code, env) for _ in range(3)]))
+    bares, warms = [], []
+    for _ in range(3):  # alternated, so that both see the same load
+        bares.append(fresh_process(bare, env))
+        warms.append(fresh_process(code, env))
+    t_bare, t_warm = float(np.median(bares)), float(np.median(warms))
     row("robust_circle first run, empty cache (time / bare import)", t_cold / t_bare, "<= 10",
         f"{t_cold:.1f} s vs {t_bare:.2f} s")  # fmt: skip
     row("robust_circle first run, warm cache (time / bare import)", t_warm / t_bare, "<= 1.5",

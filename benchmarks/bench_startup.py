@@ -105,13 +105,16 @@ def main(argv: list[str] | None = None) -> int:
     probe = PROBE.format(scenario=str(SCENARIO))
     try:
         fresh(BARE, env)  # warm-up: bytecode and the page cache
-        bare = [fresh(BARE, env) for _ in range(args.reps)]
         cold = fresh(probe, env)
-        warm_plain = [fresh(PLAIN, env) for _ in range(args.reps)]
+        bare, warm_plain = [], []
+        for _ in range(args.reps):  # alternated, so that both see the same load
+            bare.append(fresh(BARE, env))
+            warm_plain.append(fresh(PLAIN, env))
         warm_probe = fresh(probe, env)
         cold_plain_dir = Path(tempfile.mkdtemp(prefix="nonholo-cold-"))
         env["NONHOLO_CACHE_DIR"] = str(cold_plain_dir)
         cold_plain = fresh(PLAIN, env)
+        bare.append(fresh(BARE, env))  # one more beside the cold run
         shutil.rmtree(cold_plain_dir, ignore_errors=True)
     finally:
         shutil.rmtree(cold_dir, ignore_errors=True)
@@ -119,13 +122,17 @@ def main(argv: list[str] | None = None) -> int:
     c_bare = float(np.median([b[1] for b in bare]))
     t_warm = float(np.median([w[0] for w in warm_plain]))
     c_warm = float(np.median([w[1] for w in warm_plain]))
+    # the median of each warm run over the bare run just before it: the load drifts less
+    pair = float(np.median([w[0] / b[0] for b, w in zip(bare, warm_plain, strict=False)]))
+    pair_cpu = float(np.median([w[1] / b[1] for b, w in zip(bare, warm_plain, strict=False)]))
     figures: dict[str, Any] = {
         "load_average": os.getloadavg(),
         "bare": {"wall": t_bare, "cpu": c_bare},
         "cold": {"wall": cold_plain[0], "cpu": cold_plain[1],
                  "ratio_wall": cold_plain[0] / t_bare, "ratio_cpu": cold_plain[1] / c_bare},
         "warm": {"wall": t_warm, "cpu": c_warm,
-                 "ratio_wall": t_warm / t_bare, "ratio_cpu": c_warm / c_bare},
+                 "ratio_wall": t_warm / t_bare, "ratio_cpu": c_warm / c_bare,
+                 "pair_ratio_wall": pair, "pair_ratio_cpu": pair_cpu},
         "cold_split": json.loads(cold[2]),
         "warm_split": json.loads(warm_probe[2]),
     }  # fmt: skip
@@ -137,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(
         f"first run, warm cache  {t_warm:6.2f} ({c_warm:.2f})"
-        f"  ratio {t_warm / t_bare:.2f} (CPU {c_warm / c_bare:.2f}), target <= 1.5"
+        f"  ratio {t_warm / t_bare:.2f} (CPU {c_warm / c_bare:.2f}; pairwise {pair:.2f},"
+        f" CPU {pair_cpu:.2f}), target <= 1.5"
     )
     for label in ("cold_split", "warm_split"):
         s = figures[label]

@@ -66,3 +66,19 @@ def test_loading_a_scenario_imports_neither_numba_nor_the_heavy_optional_librari
     assert "nonholo.scenario" in mods
     heavy = ("numba", "scipy.optimize", "scipy.linalg", "matplotlib", "sympy", "pandas", "tqdm")
     assert [m for m in heavy if m in mods] == []
+
+
+@pytest.mark.slow
+def test_garbage_left_at_exit_is_still_finalized_after_numba_was_loaded(tmp_path) -> None:
+    # The exit hook (jit._exit_lightly) freezes the survivors of one last collection: an
+    # object in a reference cycle that is garbage at exit must still be finalized.
+    marker = tmp_path / "finalized.txt"
+    code = (
+        "import gc\nfrom nonholo.kernels import jit\njit.ensure_compiled()\ngc.disable()\n"
+        "class Cycle:\n    def __del__(self):\n"
+        f"        open({str(marker)!r}, 'w').write('done')\n"
+        "c = Cycle()\nc.me = c\ndel c\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "NONHOLO_EXIT_GC"}
+    subprocess.run([sys.executable, "-c", code], check=True, env=env)
+    assert marker.read_text() == "done"

@@ -19,7 +19,9 @@ source (:mod:`nonholo.kernels.compose`). Removing the directory is a cold start.
 
 from __future__ import annotations
 
+import atexit
 import functools
+import gc
 import hashlib
 import importlib.util
 import os
@@ -153,7 +155,24 @@ def _import_numba() -> Any:
         import numba
 
         _NUMBA = numba
+        atexit.register(_exit_lightly)
     return _NUMBA
+
+
+def _exit_lightly() -> None:
+    """At exit: collect the garbage once, then freeze what is left (``gc.freeze``).
+
+    With numba loaded (its typing and lowering registries, the code library) the interpreter's
+    shutdown spent about 0.25 s in its garbage collections over objects that live until the
+    end anyway, a quarter of a warm first run. The collection here still finalizes every
+    object that is garbage at exit (as the shutdown's first collection would); the shutdown's
+    later collections then skip the frozen survivors, which the process's end frees.
+    ``NONHOLO_EXIT_GC=full`` keeps Python's own shutdown.
+    """
+    if os.environ.get("NONHOLO_EXIT_GC") == "full":
+        return
+    gc.collect()
+    gc.freeze()
 
 
 def _compile_new(marking: Callable[..., Any] | None = None) -> None:
