@@ -82,3 +82,33 @@ def test_garbage_left_at_exit_is_still_finalized_after_numba_was_loaded(tmp_path
     env = {k: v for k, v in os.environ.items() if k != "NONHOLO_EXIT_GC"}
     subprocess.run([sys.executable, "-c", code], check=True, env=env)
     assert marker.read_text() == "done"
+
+
+def test_numba_inlines_without_copying_the_fresh_callee_ir_and_results_hold(
+    tmp_path, monkeypatch
+) -> None:
+    numba = jit.ensure_compiled()
+    from numba.core import inline_closurecall as icc
+
+    if not isinstance(icc.copy, jit._CopyForFreshIR):
+        pytest.skip(f"numba {numba.__version__}'s inliner has another shape: left as it is")
+    nested = [[1.0, 2.0], {"a": 3}]
+    copied = icc.copy.deepcopy(nested)  # any other caller still gets a deep copy
+    assert copied == nested and copied is not nested and copied[0] is not nested[0]
+    # two inlined kernels (branches, a loop, one called twice) inside a third
+    (tmp_path / "inline_kernels.py").write_text(
+        "from nonholo.kernels.jit import kernel\n\n"
+        "@kernel\ndef zigzag(a, k):\n    s = 0.0\n    for i in range(k):\n"
+        "        if i % 2:\n            s += a * i\n        else:\n            s -= a\n    return s\n\n"
+        "@kernel\ndef twice(a, k):\n    return zigzag(a, k) + zigzag(2.0 * a, k + 1)\n\n"
+        "@kernel(inline='never')\ndef top(a, k):\n    return twice(a, k) - zigzag(a, 3)\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import inline_kernels
+
+    def zigzag(a: float, k: int) -> float:
+        return sum(a * i if i % 2 else -a for i in range(k))
+
+    for a, k in ((1.5, 7), (-0.25, 10), (3.0, 0)):
+        expected = zigzag(a, k) + zigzag(2.0 * a, k + 1) - zigzag(a, 3)
+        assert inline_kernels.top(a, k) == expected

@@ -20,13 +20,16 @@ source (:mod:`nonholo.kernels.compose`). Removing the directory is a cold start.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import functools
 import gc
 import hashlib
 import importlib.util
 import os
 import sys
-from collections.abc import Callable
+import threading
+import types
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -156,7 +159,95 @@ def _import_numba() -> Any:
 
         _NUMBA = numba
         atexit.register(_exit_lightly)
+        _inline_without_copies()
     return _NUMBA
+
+
+_FRESH = threading.local()
+
+
+class _CopyForFreshIR:
+    """``copy`` as numba's ``inline_ir`` sees it: no copy of a callee IR built for one call.
+
+    ``InlineWorker.inline_function`` (how ``inline="always"`` is done) builds the callee's IR
+    anew for each call site, hands it to ``inline_ir`` and drops it; ``inline_ir`` still
+    deep-copies it block by block, twice, each block with its own copy of the callee's whole
+    scope (numba#8989; numba-cuda#689 and numba-cuda-mlir#197 skip these copies for such
+    fresh IR). Profiled, those copies were about a third of compiling robust_circle's loop.
+    Only ``inline_ir``'s ``copy_ir``, called from ``inline_function``, skips them; every
+    other deep copy is ``copy.deepcopy``.
+    """
+
+    def __init__(self, copy_module: types.ModuleType, copy_ir: types.CodeType) -> None:
+        self._copy = copy_module
+        self._copy_ir = copy_ir
+
+    def deepcopy(self, x: Any, memo: Any = None) -> Any:
+        if getattr(_FRESH, "on", False) and sys._getframe(1).f_code is self._copy_ir:
+            return x
+        return self._copy.deepcopy(x, memo)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._copy, name)
+
+
+@contextlib.contextmanager
+def _fresh() -> Iterator[None]:
+    before = getattr(_FRESH, "on", False)
+    _FRESH.on = True
+    try:
+        yield
+    finally:
+        _FRESH.on = before
+
+
+def _inline_without_copies() -> None:
+    """Let numba inline a callee's fresh IR without copying it (:class:`_CopyForFreshIR`).
+
+    Applied only when numba's inliner has the shape this was written against (numba 0.68:
+    ``InlineWorker.inline_function`` calling ``run_untyped_passes`` then ``inline_ir``, whose
+    nested ``copy_ir`` deep-copies through the module's ``copy``); else numba is left as it
+    is. ``NONHOLO_NUMBA_INLINE_COPY=1`` leaves it too.
+    """
+    if os.environ.get("NONHOLO_NUMBA_INLINE_COPY") == "1":
+        return
+    try:
+        from numba.core import inline_closurecall as icc
+    except ImportError:
+        return
+    worker = getattr(icc, "InlineWorker", None)
+    inline_ir = getattr(worker, "inline_ir", None)
+    run_untyped = getattr(worker, "run_untyped_passes", None)
+    inline_function = getattr(worker, "inline_function", None)
+    if (
+        inline_ir is None
+        or run_untyped is None
+        or inline_function is None
+        or getattr(inline_function, "_nonholo", False)
+        or not isinstance(getattr(icc, "copy", None), types.ModuleType)
+        or inline_function.__code__.co_names[:1] != ("run_untyped_passes",)
+    ):
+        return
+    nested = [
+        c
+        for c in inline_ir.__code__.co_consts
+        if isinstance(c, types.CodeType) and c.co_name == "copy_ir" and "deepcopy" in c.co_names
+    ]
+    if len(nested) != 1:
+        return
+
+    def fresh_inline_function(
+        self: Any, caller_ir: Any, block: Any, i: int, function: Any, arg_typs: Any = None
+    ) -> Any:
+        callee_ir = self.run_untyped_passes(function)  # this call's own IR, dropped after
+        freevars = function.__code__.co_freevars
+        with _fresh():
+            return self.inline_ir(caller_ir, block, i, callee_ir, freevars, arg_typs=arg_typs)
+
+    fresh_inline_function._nonholo = True  # type: ignore[attr-defined]
+    fresh_inline_function.__doc__ = inline_function.__doc__
+    icc.copy = _CopyForFreshIR(icc.copy, nested[0])
+    worker.inline_function = fresh_inline_function
 
 
 def _exit_lightly() -> None:
