@@ -19,12 +19,17 @@ source (:mod:`nonholo.kernels.compose`). Removing the directory is a cold start.
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import functools
+import gc
 import hashlib
-import importlib.metadata
+import importlib.util
 import os
 import sys
-from collections.abc import Callable
+import threading
+import types
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -77,17 +82,57 @@ def cache_dir() -> Path:
 
 @functools.cache
 def _source_key() -> str:
-    """Hash of nonholo's source files and numba's version (the numba cache's directory key)."""
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256()
+    """Hash of nonholo's source files and numba's version (the numba cache's directory key).
+
+    Computed before numba is imported (its cache directory must be set first), and cheaply:
+    numba's version comes from its ``_version.py`` (version and revision), found without
+    importing numba or reading package metadata (``importlib.metadata`` scans every installed
+    distribution, a noticeable part of a warm first run).
+    """
+    return source_hash(Path(__file__).resolve().parents[1], _numba_stamp())
+
+
+def _numba_stamp() -> bytes:
+    """What identifies the installed numba: its ``_version.py``, else its location and times."""
     try:
-        h.update(importlib.metadata.version("numba").encode())
-    except importlib.metadata.PackageNotFoundError:
-        h.update(b"no numba")
+        spec = importlib.util.find_spec("numba")
+    except (ImportError, ValueError):
+        spec = None
+    if spec is None or not spec.submodule_search_locations:
+        return b"no numba"
+    folder = Path(next(iter(spec.submodule_search_locations)))
+    try:
+        return (folder / "_version.py").read_bytes()
+    except OSError:  # a source checkout: its version is computed at import; use the files' times
+        init = folder / "__init__.py"
+        try:
+            st = init.stat()
+        except OSError:
+            return str(folder).encode()
+        return f"{init}:{st.st_mtime_ns}:{st.st_size}".encode()
+
+
+def source_hash(root: Path, salt: bytes = b"") -> str:
+    """Hash of every ``*.py`` under ``root`` (relative names and contents), Python and ``salt``.
+
+    Parameters
+    ----------
+    root : Path
+        The package directory (nonholo's own, for :func:`_source_key`).
+    salt : bytes
+        What else the key depends on (numba's version stamp).
+
+    Returns
+    -------
+    str
+        16 hex digits; any changed, added, removed or renamed source file changes it.
+    """
+    h = hashlib.sha256(salt)
     h.update(sys.version.encode())
     for path in sorted(root.rglob("*.py")):
         h.update(str(path.relative_to(root)).encode())
-        h.update(path.read_bytes())
+        h.update(len(data := path.read_bytes()).to_bytes(8, "little"))
+        h.update(data)
     return h.hexdigest()[:16]
 
 
@@ -113,7 +158,112 @@ def _import_numba() -> Any:
         import numba
 
         _NUMBA = numba
+        atexit.register(_exit_lightly)
+        _inline_without_copies()
     return _NUMBA
+
+
+_FRESH = threading.local()
+
+
+class _CopyForFreshIR:
+    """``copy`` as numba's ``inline_ir`` sees it: no copy of a callee IR built for one call.
+
+    ``InlineWorker.inline_function`` (how ``inline="always"`` is done) builds the callee's IR
+    anew for each call site, hands it to ``inline_ir`` and drops it; ``inline_ir`` still
+    deep-copies it block by block, twice, each block with its own copy of the callee's whole
+    scope (numba#8989; numba-cuda#689 and numba-cuda-mlir#197 skip these copies for such
+    fresh IR). Profiled, those copies were about a third of compiling robust_circle's loop.
+    Only ``inline_ir``'s ``copy_ir``, called from ``inline_function``, skips them; every
+    other deep copy is ``copy.deepcopy``.
+    """
+
+    def __init__(self, copy_module: types.ModuleType, copy_ir: types.CodeType) -> None:
+        self._copy = copy_module
+        self._copy_ir = copy_ir
+
+    def deepcopy(self, x: Any, memo: Any = None) -> Any:
+        if getattr(_FRESH, "on", False) and sys._getframe(1).f_code is self._copy_ir:
+            return x
+        return self._copy.deepcopy(x, memo)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._copy, name)
+
+
+@contextlib.contextmanager
+def _fresh() -> Iterator[None]:
+    before = getattr(_FRESH, "on", False)
+    _FRESH.on = True
+    try:
+        yield
+    finally:
+        _FRESH.on = before
+
+
+def _inline_without_copies() -> None:
+    """Let numba inline a callee's fresh IR without copying it (:class:`_CopyForFreshIR`).
+
+    Applied only when numba's inliner has the shape this was written against (numba 0.68:
+    ``InlineWorker.inline_function`` calling ``run_untyped_passes`` then ``inline_ir``, whose
+    nested ``copy_ir`` deep-copies through the module's ``copy``); else numba is left as it
+    is. ``NONHOLO_NUMBA_INLINE_COPY=1`` leaves it too.
+    """
+    if os.environ.get("NONHOLO_NUMBA_INLINE_COPY") == "1":
+        return
+    try:
+        from numba.core import inline_closurecall as icc
+    except ImportError:
+        return
+    worker = getattr(icc, "InlineWorker", None)
+    inline_ir = getattr(worker, "inline_ir", None)
+    run_untyped = getattr(worker, "run_untyped_passes", None)
+    inline_function = getattr(worker, "inline_function", None)
+    if (
+        inline_ir is None
+        or run_untyped is None
+        or inline_function is None
+        or getattr(inline_function, "_nonholo", False)
+        or not isinstance(getattr(icc, "copy", None), types.ModuleType)
+        or inline_function.__code__.co_names[:1] != ("run_untyped_passes",)
+    ):
+        return
+    nested = [
+        c
+        for c in inline_ir.__code__.co_consts
+        if isinstance(c, types.CodeType) and c.co_name == "copy_ir" and "deepcopy" in c.co_names
+    ]
+    if len(nested) != 1:
+        return
+
+    def fresh_inline_function(
+        self: Any, caller_ir: Any, block: Any, i: int, function: Any, arg_typs: Any = None
+    ) -> Any:
+        callee_ir = self.run_untyped_passes(function)  # this call's own IR, dropped after
+        freevars = function.__code__.co_freevars
+        with _fresh():
+            return self.inline_ir(caller_ir, block, i, callee_ir, freevars, arg_typs=arg_typs)
+
+    fresh_inline_function._nonholo = True  # type: ignore[attr-defined]
+    fresh_inline_function.__doc__ = inline_function.__doc__
+    icc.copy = _CopyForFreshIR(icc.copy, nested[0])
+    worker.inline_function = fresh_inline_function
+
+
+def _exit_lightly() -> None:
+    """At exit: collect the garbage once, then freeze what is left (``gc.freeze``).
+
+    With numba loaded (its typing and lowering registries, the code library) the interpreter's
+    shutdown spent about 0.25 s in its garbage collections over objects that live until the
+    end anyway, a quarter of a warm first run. The collection here still finalizes every
+    object that is garbage at exit (as the shutdown's first collection would); the shutdown's
+    later collections then skip the frozen survivors, which the process's end frees.
+    ``NONHOLO_EXIT_GC=full`` keeps Python's own shutdown.
+    """
+    if os.environ.get("NONHOLO_EXIT_GC") == "full":
+        return
+    gc.collect()
+    gc.freeze()
 
 
 def _compile_new(marking: Callable[..., Any] | None = None) -> None:
