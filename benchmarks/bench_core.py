@@ -146,6 +146,9 @@ def main(argv: list[str] | None = None) -> int:
     n_rc = 500 if args.quick else 2000
     rng = np.random.default_rng(2)
     q0 = np.asarray(sc.q0, dtype=float) + rng.normal(0, 0.2, (n_rc, 3))
+    # The scenario's own step (dt = 5 ms): 5 s is 1000 steps of it. The C loop's rate is per
+    # robot-step whatever its dt, so it runs 5000 steps of 1 ms for a timing long enough to read.
+    rc_steps = round(5.0 / sc.sim.get("dt", 1e-3))
     c_batch = run_c(exe, n_rc, 5000, 2, reps, 0.0)["robot_steps_per_s"]
     for name in ("backstepping", "robust_damping", "sliding_mode", "adaptive", "neural"):
         p, k = cmp.CONTROLLERS[name](sc)
@@ -153,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
         batch = dataclasses.replace(batch, V0=np.zeros((n_rc, 2)))
         run = lambda b=batch: b.run(t_final=5.0, output_every=20)  # noqa: E731
         res = run()
-        ours = n_rc * 5000 / median_time(run, max(2, reps - 2))
+        ours = n_rc * rc_steps / median_time(run, max(2, reps - 2))
         target = ">= 0.05" if name == "neural" else ">= 0.15"
         row(f"robust_circle, {name}, batch {n_rc} x 5 s ({res.info['kernel']})", ours / c_batch,
             target, f"{ours / 1e6:.2f} vs C {c_batch / 1e6:.1f} M robot-steps/s")  # fmt: skip
