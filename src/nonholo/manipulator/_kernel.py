@@ -53,6 +53,7 @@ __all__ = [
     "copy",
     "ee_acceleration",
     "frames",
+    "frames_memo",
     "frames_rows",
     "friction",
     "generalised_force",
@@ -61,6 +62,7 @@ __all__ = [
     "kinematics",
     "mass_matrix",
     "matvec",
+    "memo_rows",
     "outward",
     "reduced",
     "reduced_rows",
@@ -151,13 +153,19 @@ def frames(W, j, q, g, n, f):
                 W[R + 3 * a, j] * W[jg + G_COM, j] + W[R + 3 * a + 1, j] * W[jg + G_COM + 1, j]
                 + W[R + 3 * a + 2, j] * W[jg + G_COM + 2, j]
             )  # fmt: skip
-        for a in range(3):  # I_W = R I R^T
-            for c in range(3):
-                s = 0.0
-                for u in range(3):
-                    for w in range(3):
-                        s += W[R + 3 * a + u, j] * W[jg + G_IN + 3 * u + w, j] * W[R + 3 * c + w, j]
-                W[jf + F_I + 3 * a + c, j] = s
+        # I_W = R I R^T: T = R I row by row, then the symmetric T R^T (6 entries, both halves)
+        i00, i01, i02 = W[jg + G_IN, j], W[jg + G_IN + 1, j], W[jg + G_IN + 2, j]
+        i10, i11, i12 = W[jg + G_IN + 3, j], W[jg + G_IN + 4, j], W[jg + G_IN + 5, j]
+        i20, i21, i22 = W[jg + G_IN + 6, j], W[jg + G_IN + 7, j], W[jg + G_IN + 8, j]
+        for a in range(3):
+            r0, r1, r2 = W[R + 3 * a, j], W[R + 3 * a + 1, j], W[R + 3 * a + 2, j]
+            t0 = r0 * i00 + r1 * i10 + r2 * i20
+            t1 = r0 * i01 + r1 * i11 + r2 * i21
+            t2 = r0 * i02 + r1 * i12 + r2 * i22
+            for c in range(a, 3):
+                val = t0 * W[R + 3 * c, j] + t1 * W[R + 3 * c + 1, j] + t2 * W[R + 3 * c + 2, j]
+                W[jf + F_I + 3 * a + c, j] = val
+                W[jf + F_I + 3 * c + a, j] = val
         Rp, pp = R, jf + F_O
     pe = f + F_HEAD + F_STRIDE * n
     for a in range(3):
@@ -165,6 +173,37 @@ def frames(W, j, q, g, n, f):
             W[Rp + 3 * a, j] * W[t + T_TOOL, j] + W[Rp + 3 * a + 1, j] * W[t + T_TOOL + 1, j]
             + W[Rp + 3 * a + 2, j] * W[t + T_TOOL + 2, j]
         )  # fmt: skip
+
+
+def memo_rows(n: int) -> int:
+    """Rows :func:`frames_memo` keeps beside the frames: the ``3 + n`` coordinates and a flag."""
+    return n + 4
+
+
+@kernel(inline="never")
+def frames_memo(W, j, q, g, n, f, memo):
+    """:func:`frames` at ``q`` into ``f``, unless ``f`` already holds the frames at these ``q``.
+
+    The ``memo`` rows (:func:`memo_rows`) keep the coordinates the frames were last computed
+    at and a flag (0 in a fresh table: nothing computed yet). The plant's and the
+    controller's models evaluate the frames at the same stage state; one block of frames
+    rows shared by them (``MobileManipulator.share_frames``) is then computed once a stage.
+    The frames are a function of ``q`` and of the constant geometry, so skipping the
+    recomputation changes no bit of the result.
+    """
+    nq = n + 3
+    if W[memo + nq, j] == 1.0:
+        same = True
+        for i in range(nq):
+            if W[memo + i, j] != W[q + i, j]:
+                same = False
+                break
+        if same:
+            return
+    frames(W, j, q, g, n, f)
+    for i in range(nq):
+        W[memo + i, j] = W[q + i, j]
+    W[memo + nq, j] = 1.0
 
 
 @kernel

@@ -14,10 +14,23 @@ from typing import Any
 
 import numpy as np
 
-from nonholo.kernels.builder import loop_parts
+from nonholo.kernels.builder import Builder, loop_parts
+from nonholo.manipulator.model import MobileManipulator
 from nonholo.manipulator.references import MM_REF_ROWS, WholeBodySample
 
 __all__ = ["ManipulatorLoop"]
+
+
+def _same_rows(a: MobileManipulator, b: MobileManipulator) -> bool:
+    """Whether two models pack the same geometry rows (bit for bit): one block serves both."""
+    if a.n_joints != b.n_joints:
+        return False
+    rows = []
+    for m in (a, b):
+        sub = Builder(1, 0)
+        m.pack(sub)
+        rows.append(np.array([float(np.ravel(v)[0]) for _, v in sub.param_rows]))
+    return rows[0].shape == rows[1].shape and bool(np.array_equal(rows[0], rows[1]))
 
 
 class ManipulatorLoop:
@@ -62,13 +75,35 @@ class ManipulatorLoop:
         )
 
     def compiled_parts(self) -> tuple[Any, Any]:
-        """``(make_rate, make_control)`` for :func:`nonholo.kernels.compose.compose`."""
-        return loop_parts(
+        """``(make_rate, make_control)`` for :func:`nonholo.kernels.compose.compose`.
+
+        The plant's forms share one block of frames (``MobileManipulator.share_frames``), and
+        so do the controller model's; one block for both when the controller's model packs
+        the plant's rows (its exact model): the frames are then computed once a stage.
+        """
+        make_rate, make_control = loop_parts(
             self.plant,
             ("compile_rate", "kinematics", "forward_dynamics"),
             self.controller,
             ("compile_output", "output"),
         )
+        plant, model = self.plant, getattr(self.controller, "model", None)
+        if not isinstance(plant, MobileManipulator):  # a batch: each robot's forms their own
+            return make_rate, make_control
+        if not isinstance(model, MobileManipulator):
+            model = None
+
+        def make_shared_rate(b: Any) -> Any:
+            if model is None or model is plant:
+                plant.share_frames(b)
+            elif _same_rows(plant, model):
+                plant.share_frames(b, model)
+            else:
+                plant.share_frames(b)
+                model.share_frames(b)
+            return make_rate(b)
+
+        return make_shared_rate, make_control
 
     def reference_table(self, reference: Any, dt: float, n_steps: int) -> np.ndarray:
         """The whole-body block on the half-step grid, shape (1, 2 n_steps + 1, MM_REF_ROWS)."""

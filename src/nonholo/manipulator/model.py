@@ -41,6 +41,7 @@ References
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 from typing import Any
 
@@ -59,6 +60,13 @@ from nonholo.manipulator.kinematics import Frames, frames, jacobian_q
 from nonholo.models.platform import Platform
 
 __all__ = ["MobileManipulator"]
+
+#: Per builder, the models whose compiled forms share one geometry and one frames block
+#: (:meth:`MobileManipulator.share_frames`): ``{id(model): slot}``, a slot holding the models
+#: and, once packed, ``(g, f, frames_emitter)``.
+_SHARED: weakref.WeakKeyDictionary[Builder, dict[int, dict[str, Any]]] = (
+    weakref.WeakKeyDictionary()
+)
 
 GRAVITY = 9.81
 
@@ -570,28 +578,65 @@ class MobileManipulator:
         assert len(rows) == _kernel.geometry_rows(a.n_joints)
         return b.params(*rows)
 
+    def share_frames(self, b: Builder, *others: MobileManipulator) -> None:
+        """Let this model's compiled forms on ``b`` (and those of ``others``) share one block.
+
+        One packed geometry, one block of frames rows and its memo
+        (:func:`_kernel.frames_memo`): the frames are then computed once per state however
+        many forms evaluate them there (the plant's forward dynamics and the controller's task
+        terms and inverse dynamics, at the same stage state). ``others`` must pack the same
+        rows as this model (``ManipulatorLoop`` checks it: the controller's model when it
+        equals the plant); a model without a call here gets a block of its own per form, so
+        that a form's layout never depends on which forms were built before it (a
+        ``ManipulatorBatch`` compares each robot's layout with robot 0's).
+        """
+        slot: dict[str, Any] = {"models": (self, *others)}
+        shared = _SHARED.setdefault(b, {})
+        for m in slot["models"]:
+            shared[id(m)] = slot
+
+    def _frames_block(self, b: Builder) -> tuple[int, int, Any]:
+        """``(g, f, frames)``: packed geometry, frames rows and the emitter ``frames(q)``.
+
+        Shared by the forms of the models of one :meth:`share_frames` call, else new.
+        """
+        slot = _SHARED.get(b, {}).get(id(self))
+        if slot is not None and not any(m is self for m in slot["models"]):
+            slot = None  # an id reused by another object
+        if slot is not None and "block" in slot:
+            return slot["block"]
+        g, n = self.pack(b), self.n_joints
+        f = b.scratch(_kernel.frames_rows(n))
+        memo = b.scratch(_kernel.memo_rows(n))
+
+        def frames(q: Any) -> None:
+            b.call(_kernel.frames_memo, q, g, n, f, memo)
+
+        block = (g, f, frames)
+        if slot is not None:
+            slot["block"] = block
+        return block
+
     def compile_reduced_dynamics(self, b: Builder) -> Any:
         """Compiled twin of :meth:`reduced_dynamics`: ``emit(q, nu, M, h)``.
 
         Writes ``M_tilde`` (``n_nu**2`` rows, row-major) at ``M`` and ``b_tilde`` at ``h``.
         """
-        g, n = self.pack(b), self.n_joints
-        f = b.scratch(_kernel.frames_rows(n))
+        (g, f, frames), n = self._frames_block(b), self.n_joints
         s = b.scratch(_kernel.reduced_rows(n))
 
         def emit(q: Any, nu: Any, M: Any, h: Any) -> None:
-            b.call(_kernel.frames, q, g, n, f)
+            frames(q)
             b.call(_kernel.reduced, q, nu, g, n, f, s, M, h)
 
         return emit
 
     def compile_task_terms(self, b: Builder) -> Any:
         """Compiled twin of :meth:`task_terms`: ``emit(q, nu, p, J, drift)`` (3, 3 n_nu, 3 rows)."""
-        g, n = self.pack(b), self.n_joints
-        f = b.scratch(_kernel.frames_rows(n))
+        (g, f, frames), n = self._frames_block(b), self.n_joints
 
         def emit(q: Any, nu: Any, p: Any, J: Any, drift: Any) -> None:
-            b.call(_kernel.frames, q, g, n, f)
+            frames(q)
             b.call(_kernel.task, q, nu, g, n, f, p, J, drift)
 
         return emit
@@ -603,23 +648,21 @@ class MobileManipulator:
 
     def compile_ee_acceleration(self, b: Builder) -> Any:
         """Compiled twin of :meth:`ee_acceleration`: ``emit(q, q_dot, q_ddot, out)`` (3 rows)."""
-        g, n = self.pack(b), self.n_joints
-        f = b.scratch(_kernel.frames_rows(n))
+        (g, f, frames), n = self._frames_block(b), self.n_joints
 
         def emit(q: Any, q_dot: Any, q_ddot: Any, out: Any) -> None:
-            b.call(_kernel.frames, q, g, n, f)
+            frames(q)
             b.call(_kernel.ee_acceleration, q, f, g, n, q_dot, q_ddot, out)
 
         return emit
 
     def compile_bias(self, b: Builder) -> Any:
         """Compiled twin of :meth:`bias` (gravity included): ``emit(q, q_dot, q_ddot, out)`` (n_q rows)."""
-        g, n = self.pack(b), self.n_joints
-        f = b.scratch(_kernel.frames_rows(n))
+        (g, f, frames), n = self._frames_block(b), self.n_joints
         s = b.scratch(9 * n)
 
         def emit(q: Any, q_dot: Any, q_ddot: Any, out: Any) -> None:
-            b.call(_kernel.frames, q, g, n, f)
+            frames(q)
             b.call(_kernel.rnea, q, f, g, n, q_dot, q_ddot, 1.0, s, out)
 
         return emit
@@ -639,13 +682,12 @@ class MobileManipulator:
         :math:`\tilde M\dot\nu + \tilde b` by one Newton–Euler pass at
         :math:`(\tilde S\nu, \tilde S\dot\nu + \dot{\tilde S}\nu)` (no mass matrix).
         """
-        g, n = self.pack(b), self.n_joints
-        f = b.scratch(_kernel.frames_rows(n))
+        (g, f, frames), n = self._frames_block(b), self.n_joints
         s, u = b.scratch(_kernel.reduced_rows(n)), b.scratch(self.n_nu)
         torques = self.compile_torques_for(b)
 
         def emit(q: Any, nu: Any, nu_dot: Any, out: Any) -> None:
-            b.call(_kernel.frames, q, g, n, f)
+            frames(q)
             b.call(_kernel.generalised_force, q, nu, nu_dot, g, n, f, s, u)
             torques(u, out)
 
