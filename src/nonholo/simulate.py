@@ -447,12 +447,8 @@ def simulate(
     q0a = check_vector("q0", q0, 3)
     if q0a.ndim > 2:
         raise ValueError(f"q0 has shape {q0a.shape}: must be (3,) or (N, 3)")
-    seen: set[int] = set()
     lengths = {"q0": q0a.shape[0]} if q0a.ndim == 2 else {}
-    lengths |= per_robot_lengths(plant, "plant", seen)
-    lengths |= per_robot_lengths(controller, "controller", seen)
-    if sensor is not None:
-        lengths |= per_robot_lengths(sensor, "sensor", seen)
+    lengths |= _component_lengths(plant, controller, sensor)
     V0a = np.zeros(2) if V0 is None else check_vector("V0", V0, 2)
     if V0a.ndim == 2:
         lengths["V0"] = V0a.shape[0]
@@ -564,10 +560,9 @@ def simulate(
     )
     _check_finite(X, U, t_out, loop)
 
-    # ---- assemble
+    # ---- assemble: the result's arrays are views of the records (no copy of every step)
     def part(a: np.ndarray, lo: int, hi: int) -> np.ndarray:
-        arr = np.ascontiguousarray(a[:, :, lo:hi])
-        return arr if batched else arr[0]
+        return a[:, :, lo:hi] if batched else a[0, :, lo:hi]
 
     extras: dict[str, Any] = {}
     if isinstance(loop, _DynamicLoop):
@@ -601,29 +596,17 @@ def _reference_table(
     half step r for the o-th distinct tracked-point offset, with the values
     ``sample_for(reference, t, offset)`` gives the numpy path; ``index[i]`` is robot i's offset.
     """
-    t = _half_step_times(n_steps, dt, reference.duration)
     if np.ndim(com_offset) == 0:
         uniq, idx = np.atleast_1d(float(com_offset)), np.zeros(n, dtype=np.int64)
     else:
         uniq, inv = np.unique(np.asarray(com_offset, dtype=float), return_inverse=True)
         idx = np.broadcast_to(inv.ravel(), (n,)).astype(np.int64)
-    memo = (id(reference), uniq.tobytes(), float(dt), int(n_steps))
-    hit = _REF_TABLES.get(memo)
-    if hit is not None and hit[0] is reference:
-        _REF_TABLES.move_to_end(memo)
-        return hit[1], idx
-    table = _sample_reference_table(reference, uniq, t)
-    _REF_TABLES[memo] = (reference, table)
-    while len(_REF_TABLES) > _COMPOSED_KEPT:
-        _REF_TABLES.popitem(last=False)
+    what = (uniq.tobytes(), float(dt), int(n_steps))
+    table = _REF_TABLES.get((reference,), what)
+    if table is None:
+        t = _half_step_times(n_steps, dt, reference.duration)
+        table = _REF_TABLES.put((reference,), what, _sample_reference_table(reference, uniq, t))
     return table, idx
-
-
-#: :func:`_reference_table`'s last tables, by the reference's identity (as :data:`_COMPOSED`),
-#: its tracked-point offsets and the grid.
-_REF_TABLES: collections.OrderedDict[tuple[Any, ...], tuple[Any, np.ndarray]] = (
-    collections.OrderedDict()
-)
 
 
 def _sample_reference_table(reference: Reference, uniq: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -661,9 +644,19 @@ def _noise(sensor: Sensor | None, n: int, n_samples: int, n_meas: int) -> np.nda
     """
     if sensor is None:
         return np.zeros((1, n_samples, n_meas))
-    stream = sensor.stream(n)
-    width = stream.std.size
-    return np.stack([rng.standard_normal((n_samples, width)) * stream.std for rng in stream.rngs])
+    noise = _NOISE.get((sensor,), (n, n_samples))
+    if noise is None:
+        stream = sensor.stream(n)
+        width = stream.std.size
+        draws = [rng.standard_normal((n_samples, width)) * stream.std for rng in stream.rngs]
+        noise = np.stack(draws)
+        if noise.nbytes <= NOISE_KEPT_BYTES:  # a Monte Carlo batch's draws are not kept
+            _NOISE.put((sensor,), (n, n_samples), noise)
+    return noise
+
+
+#: Largest draw of measurement noise :func:`_noise` keeps for a run again (bytes).
+NOISE_KEPT_BYTES = 1 << 23
 
 
 def compiled_sampled_loop(
@@ -689,25 +682,28 @@ def compiled_sampled_loop(
     """
     from nonholo.kernels import compose, jit
 
-    try:
-        make_rate, make_control = loop.compiled_parts()
-    except NotCompilable as exc:
-        return None, str(exc)
-    if not jit.numba_available():
-        return None, "numba cannot be imported (a broken install: pip install --force-reinstall numba)"
     n = x0.shape[0]
     n_meas, n_in = loop.n_measured, loop.n_inputs
-    try:
-        composed = _composed(
-            loop, ("sampled", n, n_steps),
-            lambda: compose.compose_sampled(
-                n, loop.nx - loop.nz, loop.nz, loop.nu, zdot_row, n_meas, n_in, make_rate,
-                make_control, label=label + " with a sampled controller",
-                half_steps=2 * n_steps + 1, ref_rows=ref_rows,
-            ),
-        )  # fmt: skip
-    except NotCompilable as exc:
-        return None, str(exc)
+    what = ("sampled", n, n_steps)
+    composed = _composed_hit(loop, what)  # a run again: its parts were compiled
+    if composed is None:
+        try:
+            make_rate, make_control = loop.compiled_parts()
+        except NotCompilable as exc:
+            return None, str(exc)
+        if not jit.numba_available():
+            return None, "numba cannot be imported (a broken install: pip install --force-reinstall numba)"
+        try:
+            composed = _composed(
+                loop, what,
+                lambda: compose.compose_sampled(
+                    n, loop.nx - loop.nz, loop.nz, loop.nu, zdot_row, n_meas, n_in, make_rate,
+                    make_control, label=label + " with a sampled controller",
+                    half_steps=2 * n_steps + 1, ref_rows=ref_rows,
+                ),
+            )  # fmt: skip
+        except NotCompilable as exc:
+            return None, str(exc)
     table, idx = reference_table()
     n_samples = len(range(0, n_steps, hold)) + (n_steps % hold == 0)
     noise = _noise(sensor, n, n_samples, n_meas)
@@ -718,28 +714,78 @@ def compiled_sampled_loop(
     return result, ""
 
 
-#: The last compiled loops composed, by their components' identity (strong references kept, so
-#: an id is not reused while its entry lives), the robots, the hold and the steps: a scenario run
-#: again skips the packing and the loop's source. Components are frozen dataclasses; one
-#: changed with ``dataclasses.replace`` is a new object, hence a new entry.
-_COMPOSED: collections.OrderedDict[tuple[Any, ...], tuple[Any, Any, Any]] = (
-    collections.OrderedDict()
-)
-_COMPOSED_KEPT = 16
+class _Kept:
+    """The last values computed from some objects, by the objects' identity and a key.
+
+    Strong references to the objects are kept with each entry, so an id is not reused while
+    its entry lives; at most ``kept`` entries, the least recently used dropped first.
+    Components are frozen dataclasses; one changed with ``dataclasses.replace`` is a new
+    object, hence a new entry.
+    """
+
+    def __init__(self, kept: int = 16) -> None:
+        self.kept = kept
+        self.entries: collections.OrderedDict[tuple[Any, ...], tuple[tuple[Any, ...], Any]] = (
+            collections.OrderedDict()
+        )
+
+    def get(self, objs: tuple[Any, ...], what: tuple[Any, ...] = ()) -> Any:
+        """The value kept for these objects and ``what``, or None."""
+        memo = (*map(id, objs), *what)
+        hit = self.entries.get(memo)
+        if hit is None or any(a is not b for a, b in zip(hit[0], objs, strict=True)):
+            return None
+        self.entries.move_to_end(memo)
+        return hit[1]
+
+    def put(self, objs: tuple[Any, ...], what: tuple[Any, ...], value: Any) -> Any:
+        """Keep ``value`` for these objects and ``what``; returns it."""
+        self.entries[(*map(id, objs), *what)] = (objs, value)
+        while len(self.entries) > self.kept:
+            self.entries.popitem(last=False)
+        return value
+
+    def clear(self) -> None:
+        self.entries.clear()
+
+
+#: The last compiled loops composed, by their components' identity, the robots, the hold and
+#: the steps: a scenario run again skips the packing and the loop's source.
+_COMPOSED = _Kept()
+#: :func:`_reference_table`'s last tables, by the reference's identity, its tracked-point
+#: offsets and the grid.
+_REF_TABLES = _Kept()
+#: :func:`_component_lengths`'s last answers, by the components' identity.
+_LENGTHS = _Kept()
+#: :func:`_noise`'s last draws, by the sensor's identity and the run's shape.
+_NOISE = _Kept()
 
 
 def _composed(loop: Any, what: tuple[Any, ...], build: Any) -> Any:
     """``build()``'s composed loop, or the one kept for the same plant and controller objects."""
-    memo = (type(loop), id(loop.plant), id(loop.controller), *what)
-    hit = _COMPOSED.get(memo)
-    if hit is not None and hit[0] is loop.plant and hit[1] is loop.controller:
-        _COMPOSED.move_to_end(memo)
-        return hit[2]
-    composed = build()
-    _COMPOSED[memo] = (loop.plant, loop.controller, composed)
-    while len(_COMPOSED) > _COMPOSED_KEPT:
-        _COMPOSED.popitem(last=False)
+    composed = _composed_hit(loop, what)
+    if composed is None:
+        composed = _COMPOSED.put((loop.plant, loop.controller), (type(loop), *what), build())
     return composed
+
+
+def _composed_hit(loop: Any, what: tuple[Any, ...]) -> Any:
+    """The composed loop kept for the same plant and controller objects, or None."""
+    return _COMPOSED.get((loop.plant, loop.controller), (type(loop), *what))
+
+
+def _component_lengths(plant: Any, controller: Any, sensor: Sensor | None) -> dict[str, int]:
+    """:func:`per_robot_lengths` of the plant, the controller and the sensor (kept)."""
+    objs = (plant, controller, sensor)
+    lengths = _LENGTHS.get(objs)
+    if lengths is None:
+        seen: set[int] = set()
+        lengths = per_robot_lengths(plant, "plant", seen)
+        lengths |= per_robot_lengths(controller, "controller", seen)
+        if sensor is not None:
+            lengths |= per_robot_lengths(sensor, "sensor", seen)
+        _LENGTHS.put(objs, (), lengths)
+    return dict(lengths)
 
 
 def _compiled_run(
@@ -754,25 +800,28 @@ def _compiled_run(
     """``simulate._rk4`` in the compiled core; ``(None, why)`` when a part has no compiled form."""
     from nonholo.kernels import compose, jit
 
-    try:
-        make_rate, make_control = loop.compiled_parts()
-    except NotCompilable as exc:
-        return None, str(exc)
-    if not jit.numba_available():
-        return None, "numba cannot be imported (a broken install: pip install --force-reinstall numba)"
     n = x0.shape[0]
-    plant_nx = loop.nx - loop.nz
-    zdot_row = 4 if isinstance(loop, _DynamicLoop) else 2
-    try:
-        composed = _composed(
-            loop, ("every stage" if hold is None else "held", n, n_steps),
-            lambda: compose.compose(
-                n, plant_nx, loop.nz, loop.nu, zdot_row, make_rate, make_control, hold is None,
-                label=_label(loop, n), half_steps=2 * n_steps + 1,
-            ),
-        )  # fmt: skip
-    except NotCompilable as exc:
-        return None, str(exc)
+    what = ("every stage" if hold is None else "held", n, n_steps)
+    composed = _composed_hit(loop, what)  # a run again: its parts were compiled
+    if composed is None:
+        try:
+            make_rate, make_control = loop.compiled_parts()
+        except NotCompilable as exc:
+            return None, str(exc)
+        if not jit.numba_available():
+            return None, "numba cannot be imported (a broken install: pip install --force-reinstall numba)"
+        plant_nx = loop.nx - loop.nz
+        zdot_row = 4 if isinstance(loop, _DynamicLoop) else 2
+        try:
+            composed = _composed(
+                loop, what,
+                lambda: compose.compose(
+                    n, plant_nx, loop.nz, loop.nu, zdot_row, make_rate, make_control,
+                    hold is None, label=_label(loop, n), half_steps=2 * n_steps + 1,
+                ),
+            )  # fmt: skip
+        except NotCompilable as exc:
+            return None, str(exc)
     table, idx = _reference_table(reference, loop.plant.com_offset, dt, n_steps, n)
     out = np.ascontiguousarray(out_idx, dtype=np.int64)
     X, U, threads = composed.run(x0, table, idx, dt, n_steps, hold or 0, out)
@@ -1017,8 +1066,11 @@ def raise_first_nonfinite(t: float, checks: list[tuple[np.ndarray, list[str]]]) 
 def _check_finite(
     X: np.ndarray, U: np.ndarray, t_out: np.ndarray, loop: _DynamicLoop | _KinematicLoop
 ) -> None:
-    if np.isfinite(X).all() and np.isfinite(U).all():  # the usual case, at a tenth of the cost
-        return
+    # the usual case, at a fraction of the cost: a sum is finite when every term is (a sum of
+    # finite terms that overflows falls through to the exact check below)
+    with np.errstate(over="ignore", invalid="ignore"):
+        if math.isfinite(float(X.sum()) + float(U.sum())):
+            return
     bad_t = ~(np.isfinite(X).all(axis=(0, 2)) & np.isfinite(U).all(axis=(0, 2)))
     if bad_t.any():
         i = int(np.argmax(bad_t))
