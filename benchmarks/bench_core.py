@@ -18,7 +18,9 @@ nonholo alternate. Rows (the targets of the compiled-core issue):
 
 Usage::
 
-    python benchmarks/bench_core.py [--quick] [--json FILE]
+    python benchmarks/bench_core.py [--quick] [--single] [--json FILE]
+
+``--single`` runs rows 2 and 3 only (the single runs), with more repetitions.
 """
 
 from __future__ import annotations
@@ -87,9 +89,10 @@ def fresh_process(code: str, env: dict[str, str]) -> float:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions, smaller batches")
+    ap.add_argument("--single", action="store_true", help="rows 2 and 3 only (the single runs)")
     ap.add_argument("--json", help="also write the table as JSON to this file")
     args = ap.parse_args(argv)
-    reps = 3 if args.quick else 5
+    reps = 3 if args.quick else 9 if args.single else 5
     import nonholo as nh
     from nonholo import compare as cmp
     from nonholo.exceptions import ScenarioError
@@ -104,14 +107,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:58s} {ratio:7.3f}  (target {target}; {detail})", flush=True)
 
     # 1. batch paper loop
-    n_batch = 2000 if args.quick else 10_000
-    plant, ctrl, ref, q0 = paper_setup(n_batch)
-    run = lambda: nh.simulate(plant, ctrl, ref, q0, t_final=2.0, dt=1e-3, output_every=20)  # noqa: E731
-    run()  # compile or load the cache
-    ours = n_batch * 2000 / median_time(run, reps)
-    c = run_c(exe, n_batch, 2000, 2, reps, 0.0)["robot_steps_per_s"]
-    row(f"paper loop, batch {n_batch}, 2 s, 2 threads", ours / c, ">= 0.5",
-        f"{ours / 1e6:.1f} vs C {c / 1e6:.1f} M robot-steps/s")  # fmt: skip
+    if not args.single:
+        n_batch = 2000 if args.quick else 10_000
+        plant, ctrl, ref, q0 = paper_setup(n_batch)
+        run = lambda: nh.simulate(plant, ctrl, ref, q0, t_final=2.0, dt=1e-3, output_every=20)  # noqa: E731
+        run()  # compile or load the cache
+        ours = n_batch * 2000 / median_time(run, reps)
+        c = run_c(exe, n_batch, 2000, 2, reps, 0.0)["robot_steps_per_s"]
+        row(f"paper loop, batch {n_batch}, 2 s, 2 threads", ours / c, ">= 0.5",
+            f"{ours / 1e6:.1f} vs C {c / 1e6:.1f} M robot-steps/s")  # fmt: skip
 
     # 2. one robot, 20 s, every step
     plant, ctrl, ref, q0 = paper_setup(1)
@@ -140,6 +144,9 @@ def main(argv: list[str] | None = None) -> int:
         kernel = sc.run().info["kernel"]
         row(f"{path.name} as shipped ({kernel})", rate / c_single, ">= 0.5",
             f"{rate / 1e6:.2f} M steps/s, {steps} steps x {n}")  # fmt: skip
+
+    if args.single:
+        return _finish(args, rows, work)
 
     # 4. robust_circle under each compare controller, batch 2000 x 5 s
     sc = load_scenario(ROOT / "scenarios" / "robust_circle.toml")
@@ -174,6 +181,11 @@ def main(argv: list[str] | None = None) -> int:
     row("robust_circle first run, warm cache (time / bare import)", t_warm / t_bare, "<= 1.5",
         f"{t_warm:.2f} s vs {t_bare:.2f} s")  # fmt: skip
     shutil.rmtree(cold, ignore_errors=True)
+    return _finish(args, rows, work)
+
+
+def _finish(args: argparse.Namespace, rows: list[dict[str, Any]], work: Path) -> int:
+    """Remove the C build folder and write the JSON table if asked."""
     shutil.rmtree(work, ignore_errors=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))

@@ -502,7 +502,7 @@ def simulate(
         compiled, why = compiled_sampled_loop(
             loop, lambda: _reference_table(reference, d, dt, n_steps, n),
             x0, dt, n_steps, hold or 1, out_idx, sensor, n_delay,
-            zdot_row=4 if isinstance(loop, _DynamicLoop) else 2, label=_label(loop, n),
+            zdot_row=4 if isinstance(loop, _DynamicLoop) else 2, label=lambda: _label(loop, n),
         )  # fmt: skip
         if compiled is None:
             if fast:
@@ -671,39 +671,31 @@ def compiled_sampled_loop(
     n_delay: int,
     *,
     zdot_row: int,
-    label: str,
+    label: str | Callable[[], str],
     ref_rows: int = REF_ROWS,
 ) -> tuple[tuple[np.ndarray, ...] | None, str]:
     """Any loop's ``_rk4`` with a sampled controller, compiled: ``((X, U, D, Y, threads), "")``.
 
     ``(None, why)`` when a part has no compiled form. The loop declares its ``n_measured``
     and ``n_inputs`` columns; ``reference_table()`` gives its ``(table, index)`` on the
-    half-step grid (blocks of ``ref_rows``), built only once the loop has compiled.
+    half-step grid (blocks of ``ref_rows``), built only once the loop has compiled. ``label``
+    (or its callable's result, asked for only when the loop is composed) names the loop.
     """
-    from nonholo.kernels import compose, jit
+    from nonholo.kernels import compose
 
     n = x0.shape[0]
     n_meas, n_in = loop.n_measured, loop.n_inputs
-    what = ("sampled", n, n_steps)
-    composed = _composed_hit(loop, what)  # a run again: its parts were compiled
+    composed, why = _compose_kept(
+        loop, ("sampled", n, n_steps),
+        lambda make_rate, make_control: compose.compose_sampled(
+            n, loop.nx - loop.nz, loop.nz, loop.nu, zdot_row, n_meas, n_in, make_rate,
+            make_control,
+            label=(label() if callable(label) else label) + " with a sampled controller",
+            half_steps=2 * n_steps + 1, ref_rows=ref_rows,
+        ),
+    )  # fmt: skip
     if composed is None:
-        try:
-            make_rate, make_control = loop.compiled_parts()
-        except NotCompilable as exc:
-            return None, str(exc)
-        if not jit.numba_available():
-            return None, "numba cannot be imported (a broken install: pip install --force-reinstall numba)"
-        try:
-            composed = _composed(
-                loop, what,
-                lambda: compose.compose_sampled(
-                    n, loop.nx - loop.nz, loop.nz, loop.nu, zdot_row, n_meas, n_in, make_rate,
-                    make_control, label=label + " with a sampled controller",
-                    half_steps=2 * n_steps + 1, ref_rows=ref_rows,
-                ),
-            )  # fmt: skip
-        except NotCompilable as exc:
-            return None, str(exc)
+        return None, why
     table, idx = reference_table()
     n_samples = len(range(0, n_steps, hold)) + (n_steps % hold == 0)
     noise = _noise(sensor, n, n_samples, n_meas)
@@ -774,6 +766,26 @@ def _composed_hit(loop: Any, what: tuple[Any, ...]) -> Any:
     return _COMPOSED.get((loop.plant, loop.controller), (type(loop), *what))
 
 
+def _compose_kept(loop: Any, what: tuple[Any, ...], build: Any) -> tuple[Any, str]:
+    """``(composed loop, "")``: the one kept for the same components, else
+    ``build(make_rate, make_control)`` of the loop's compiled parts; ``(None, why)`` when a
+    part has no compiled form or numba cannot be imported (a kept loop skips those checks:
+    they passed when it was composed).
+    """
+    from nonholo.kernels import jit
+
+    composed = _composed_hit(loop, what)
+    if composed is not None:
+        return composed, ""
+    try:
+        make_rate, make_control = loop.compiled_parts()
+        if not jit.numba_available():
+            return None, "numba cannot be imported (a broken install: pip install --force-reinstall numba)"
+        return _composed(loop, what, lambda: build(make_rate, make_control)), ""
+    except NotCompilable as exc:
+        return None, str(exc)
+
+
 def _component_lengths(plant: Any, controller: Any, sensor: Sensor | None) -> dict[str, int]:
     """:func:`per_robot_lengths` of the plant, the controller and the sensor (kept)."""
     objs = (plant, controller, sensor)
@@ -798,30 +810,19 @@ def _compiled_run(
     out_idx: np.ndarray,
 ) -> tuple[tuple[np.ndarray, np.ndarray, int] | None, str]:
     """``simulate._rk4`` in the compiled core; ``(None, why)`` when a part has no compiled form."""
-    from nonholo.kernels import compose, jit
+    from nonholo.kernels import compose
 
     n = x0.shape[0]
-    what = ("every stage" if hold is None else "held", n, n_steps)
-    composed = _composed_hit(loop, what)  # a run again: its parts were compiled
+    composed, why = _compose_kept(
+        loop, ("every stage" if hold is None else "held", n, n_steps),
+        lambda make_rate, make_control: compose.compose(
+            n, loop.nx - loop.nz, loop.nz, loop.nu, 4 if isinstance(loop, _DynamicLoop) else 2,
+            make_rate, make_control, hold is None, label=_label(loop, n),
+            half_steps=2 * n_steps + 1,
+        ),
+    )  # fmt: skip
     if composed is None:
-        try:
-            make_rate, make_control = loop.compiled_parts()
-        except NotCompilable as exc:
-            return None, str(exc)
-        if not jit.numba_available():
-            return None, "numba cannot be imported (a broken install: pip install --force-reinstall numba)"
-        plant_nx = loop.nx - loop.nz
-        zdot_row = 4 if isinstance(loop, _DynamicLoop) else 2
-        try:
-            composed = _composed(
-                loop, what,
-                lambda: compose.compose(
-                    n, plant_nx, loop.nz, loop.nu, zdot_row, make_rate, make_control,
-                    hold is None, label=_label(loop, n), half_steps=2 * n_steps + 1,
-                ),
-            )  # fmt: skip
-        except NotCompilable as exc:
-            return None, str(exc)
+        return None, why
     table, idx = _reference_table(reference, loop.plant.com_offset, dt, n_steps, n)
     out = np.ascontiguousarray(out_idx, dtype=np.int64)
     X, U, threads = composed.run(x0, table, idx, dt, n_steps, hold or 0, out)

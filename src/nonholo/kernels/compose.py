@@ -68,6 +68,14 @@ def chunk_width(n: int) -> int:
 #: Below this many robot-steps (a few ms), the serial loop: threads would not pay off.
 PARALLEL_MIN_WORK = 10_000
 
+
+def _threads_for(n_chunks: int, work: int) -> int:
+    """Threads a run of ``n_chunks`` chunks and ``work`` robot-steps uses (one: no pool)."""
+    if n_chunks < 2 or work < PARALLEL_MIN_WORK:
+        return 1
+    return min(_threads(), n_chunks)
+
+
 _LOADED: dict[str, ModuleType] = {}
 
 Emitter = Callable[..., None]
@@ -118,14 +126,11 @@ class Composed:
     ) -> tuple[np.ndarray, np.ndarray, int]:
         """Integrate; returns the records ``X`` (N, T, nx), ``U`` (N, T, nu) and the threads."""
         n = x0.shape[0]
-        threads = _threads()
         X = np.empty((n, out_idx.size, self.nx))
         U = np.empty((n, out_idx.size, self.nu))
         width = self.width
         chunks = range(-(-n // width))
-        if len(chunks) < 2 or n * n_steps < PARALLEL_MIN_WORK:
-            threads = 1
-        threads = min(threads, len(chunks))
+        threads = _threads_for(len(chunks), n * n_steps)
         x0 = np.ascontiguousarray(x0, dtype=float)
         time_tab, time_idx = self.time_table(dt, n_steps)
         args = (x0, self.P, self.prow, ref_tab, ref_idx, time_tab, time_idx, float(dt))
@@ -174,8 +179,8 @@ def _function(name: str, args: str, lines: list[str], rows: int, width: int) -> 
     do not overlap, which it must know to vectorise.
     """
     return (
-        f"@numba.njit(**_JIT)\ndef {name}(Wf, {args}, arrays):\n"
-        f"    W = numba.carray(data_pointer(Wf), ({rows}, {width}))\n"
+        f"@numba.njit(**_JIT)\ndef {name}(Wp, {args}, arrays):\n"
+        f"    W = numba.carray(Wp, ({rows}, {width}))\n"
         f"    for j in range({width}):\n{_block(lines, 8)}\n\n"
     )
 
@@ -317,13 +322,13 @@ def compose(
             lines += [f"for j in range({width}):"]
             lines += ["    " + line for line in _copy_rows(nx, RX, RY)]
         if s != 3:  # stage 3 reads stage 2's reference, at the same time
-            lines.append(f"load_reference(W, m, ref_tab, ref_idx, lo, r + {(0, 1, 1, 2)[s - 1]})")
-            if b.time_terms:
-                lines.append(f"load_time(W, m, time_tab, time_idx, lo, r + {(0, 1, 1, 2)[s - 1]})")
+            r = f"r + {(0, 1, 1, 2)[s - 1]}"
+            lines += _reference_lines(ref_rows, width, RR, r)
+            lines += _time_lines(b.time_terms, width, r)
         if every_stage or (control and s == 1):
-            lines.append(f"stage_cr(Wf, {t}, arrays)")
+            lines.append(f"stage_cr(Wp, {t}, arrays)")
         else:
-            lines.append(f"stage_r(Wf, {t}, arrays)")
+            lines.append(f"stage_r(Wp, {t}, arrays)")
         update = []
         if every_stage and s == 1:
             update += _copy_rows(nu, RUS, RU)
@@ -345,16 +350,14 @@ def compose(
     final_control = [f"for j in range({width}):"]
     final_control += ["    " + line for line in _copy_rows(nx, RX, RY)]
     final_control += [
-        "load_reference(W, m, ref_tab, ref_idx, lo, 2 * n_steps)",
-        *(["load_time(W, m, time_tab, time_idx, lo, 2 * n_steps)"] if b.time_terms else []),
-        "stage_cr(Wf, t_end, arrays)",
+        *_reference_lines(ref_rows, width, RR, "2 * n_steps"),
+        *_time_lines(b.time_terms, width, "2 * n_steps"),
+        "stage_cr(Wp, t_end, arrays)",
         f"for j in range({width}):",
     ]
     final_control += ["    " + line for line in _copy_rows(nu, RUS, RU)]
     prow, P = b.param_table()
     source = _TEMPLATE.format(
-        load_reference=_LOAD_REFERENCE.format(ref_rows=ref_rows, width=width, RR=RR)
-        + _time_loader(b.time_terms, width),
         imports=_imports(b),
         functions=functions,
         rows=rows,
@@ -422,17 +425,20 @@ def compose_sampled(
     stages = []
     for s in (1, 2, 3, 4):
         t = ("t", "t + h2", "t + h2", "(k + 1) * dt")[s - 1]
-        if b.time_terms and s != 3:
-            stages.append(f"load_time(W, m, time_tab, time_idx, lo, 2 * k + {(0, 1, 1, 2)[s - 1]})")
-        stages.append(f"stage_r(Wf, {t}, arrays)")
+        if s != 3:
+            stages += _time_lines(b.time_terms, width, f"2 * k + {(0, 1, 1, 2)[s - 1]}")
+        stages.append(f"stage_r(Wp, {t}, arrays)")
         stages.append(f"for j in range({width}):")
         stages += ["    " + line for line in _rk4_update(s, nx, RX, RY, RK1, RS, RK)]
     prow, P = b.param_table()
     source = _SAMPLED_TEMPLATE.format(
-        load_reference=_LOAD_REFERENCE.format(ref_rows=ref_rows, width=width, RR=RR)
-        + _time_loader(b.time_terms, width),
-        sample_time=(
-            "    load_time(W, m, time_tab, time_idx, lo, 2 * k)\n" if b.time_terms else ""
+        sample=_block(
+            [
+                *_reference_lines(ref_rows, width, RR, "2 * k"),
+                *_time_lines(b.time_terms, width, "2 * k"),
+                "stage_c(Wp, k * dt, arrays)",
+            ],
+            12,
         ),
         imports=_imports(b),
         functions=functions,
@@ -483,9 +489,7 @@ def run_sampled(
     D, Y = np.empty((n, T, n_in)), np.empty((n, T, n_meas))
     width = composed.width
     chunks = range(-(-n // width))
-    threads = min(_threads(), len(chunks))
-    if n * n_steps < PARALLEL_MIN_WORK:
-        threads = 1
+    threads = _threads_for(len(chunks), n * n_steps)
     x0 = np.ascontiguousarray(x0, dtype=float)
     noise = np.ascontiguousarray(noise, dtype=float)
     time_tab, time_idx = composed.time_table(dt, n_steps)
@@ -621,27 +625,45 @@ class _TableMemo:
 _TABLES = _TableMemo(1 << 26)
 
 
-def _time_loader(terms: list[TimeTerm], width: int) -> str:
-    """Source of ``load_time``: the tabulated time-only terms at half step r into their rows."""
+def _time_lines(terms: list[TimeTerm], width: int, r: str) -> list[str]:
+    """Statements loading the tabulated time-only terms at half step ``r`` into their rows.
+
+    Written into the loop itself rather than called: a call of a compiled function with
+    arrays costs their reference counts (atomic operations) at every stage.
+    """
     if not terms:
-        return ""
+        return []
     shared, each = [], []
     col = 0
     for term in terms:
         for a in range(term.n_out):
-            shared.append(f"W[{term.rows + a}, j] = time_tab[0, r, {col}]")
-            each.append(f"W[{term.rows + a}, j] = time_tab[s, r, {col}]")
+            shared.append(f"W[{term.rows + a}, j] = time_tab[0, {r}, {col}]")
+            each.append(f"W[{term.rows + a}, j] = time_tab[time_set, {r}, {col}]")
             col += 1
-    return (
-        "\n\n@numba.njit(**_JIT)\ndef load_time(W, m, time_tab, time_idx, lo, r):\n"
-        '    """The time-only terms at half step r (Builder.time_function)."""\n'
-        "    if time_tab.shape[0] == 1:  # one parameter set: the same values for every robot\n"
-        f"        for j in range({width}):\n{_block(shared, 12)}"
-        "    else:\n"
-        f"        for j in range({width}):\n"
-        "            s = time_idx[lo + min(j, m - 1)]\n"
-        f"{_block(each, 12)}"
-    )
+    return [
+        "if time_tab.shape[0] == 1:  # one parameter set: the same values for every robot",
+        f"    for j in range({width}):",
+        *("        " + line for line in shared),
+        "else:",
+        f"    for j in range({width}):",
+        "        time_set = time_idx[lo + min(j, m - 1)]",
+        *("        " + line for line in each),
+    ]
+
+
+def _reference_lines(ref_rows: int, width: int, RR: int, r: str) -> list[str]:
+    """Statements loading the reference block at half step ``r`` (as :func:`_time_lines`)."""
+    return [
+        "if ref_tab.shape[0] == 1:  # one offset: the same block for every robot",
+        f"    for a in range({ref_rows}):",
+        f"        value = ref_tab[0, {r}, a]",
+        f"        for j in range({width}):",
+        f"            W[{RR} + a, j] = value",
+        "else:",
+        f"    for a in range({ref_rows}):",
+        f"        for j in range({width}):",
+        f"            W[{RR} + a, j] = ref_tab[ref_idx[lo + min(j, m - 1)], {r}, a]",
+    ]
 
 
 def half_step_grid(dt: float, n_steps: int) -> np.ndarray:
@@ -772,20 +794,6 @@ def _on_disk(dispatcher: Any) -> bool:
 
 
 #: The loops' reading of the reference table (a format template of both loops' templates).
-_LOAD_REFERENCE = """@numba.njit(**_JIT)
-def load_reference(W, m, ref_tab, ref_idx, lo, r):
-    \"\"\"The reference block at half step r of each robot's tracked-point offset.\"\"\"
-    if ref_tab.shape[0] == 1:  # one offset: the same block for every robot
-        for a in range({ref_rows}):
-            value = ref_tab[0, r, a]
-            for j in range({width}):
-                W[{RR} + a, j] = value
-    else:
-        for a in range({ref_rows}):
-            for j in range({width}):
-                W[{RR} + a, j] = ref_tab[ref_idx[lo + min(j, m - 1)], r, a]
-"""
-
 _HEADER = """\
 # Generated by nonholo.kernels.compose: a closed loop composed of components' compiled forms.
 # Do not edit: the file name is the hash of this source; nonholo regenerates it as needed.
@@ -803,15 +811,14 @@ _JIT = dict(cache=True, error_model="numpy", fastmath=False)
 
 _TEMPLATE = (
     _HEADER
-    + '''{load_reference}
-
-@numba.njit(nogil=True, **_JIT)
+    + '''@numba.njit(nogil=True, **_JIT)
 def chunk(c, x_init, P, prow, ref_tab, ref_idx, time_tab, time_idx, dt, n_steps, hold, out_idx,
           X, U, arrays):
     lo = c * {width}
     m = min({width}, x_init.shape[0] - lo)
     Wf = np.zeros({rows} * {width})
-    W = numba.carray(data_pointer(Wf), ({rows}, {width}))
+    Wp = data_pointer(Wf)
+    W = numba.carray(Wp, ({rows}, {width}))
     # unused columns repeat the chunk's last robot, so that they stay finite (never recorded)
     for j in range({width}):
         i = lo + min(j, m - 1)
@@ -842,6 +849,7 @@ def chunk(c, x_init, P, prow, ref_tab, ref_idx, time_tab, time_idx, dt, n_steps,
     for a in range({nu}):
         for j in range(m):
             U[lo + j, slot, a] = W[{RU} + a, j]
+    return Wf.size  # W is a raw view of Wf: this use keeps Wf alive to the end
 '''
 )
 
@@ -859,7 +867,7 @@ def evaluate(t, X_in, REF, P, prow, out, arrays):
             W[{RR} + a, j] = REF[j, a]
         for a in range(prow.size):
             W[prow[a], j] = P[j, a]
-    component(Wf, t, 0, {RR}, {ROUT}, arrays)
+    component(data_pointer(Wf), t, 0, {RR}, {ROUT}, arrays)
     for j in range(m):
         for a in range({n_out}):
             out[j, a] = W[{ROUT} + a, j]
@@ -871,15 +879,17 @@ _TABLE_TEMPLATE = (
     + """@numba.njit(**_JIT)
 def tabulate(times, P, prow, table, arrays):
     Wf = np.zeros({rows} * {n})
-    W = numba.carray(data_pointer(Wf), ({rows}, {n}))
+    Wp = data_pointer(Wf)
+    W = numba.carray(Wp, ({rows}, {n}))
     for j in range({n}):
         for a in range(prow.size):
             W[prow[a], j] = P[j, a]
     for r in range(times.size):
-        component(Wf, times[r], arrays)
+        component(Wp, times[r], arrays)
         for j in range({n}):
             for a in range({ref_rows}):
                 table[j, r, a] = W[a, j]
+    return Wf.size  # W is a raw view of Wf: this use keeps Wf alive to the end
 """
 )
 
@@ -888,44 +898,31 @@ _TIME_TABLE_TEMPLATE = (
     + """@numba.njit(**_JIT)
 def tabulate(times, P, prow, table, arrays):
     Wf = np.zeros({rows} * {width})
-    W = numba.carray(data_pointer(Wf), ({rows}, {width}))
+    Wp = data_pointer(Wf)
+    W = numba.carray(Wp, ({rows}, {width}))
     for s in range(P.shape[0]):
         for a in range(prow.size):
             for j in range({width}):
                 W[prow[a], j] = P[s, a]
         for lo in range(0, times.size, {width}):
-            component(Wf, times, lo, arrays)
+            component(Wp, times, lo, arrays)
             for j in range({width}):
                 for a in range({n_out}):
                     table[s, lo + j, a] = W[a, j]
+    return Wf.size  # W is a raw view of Wf: this use keeps Wf alive to the end
 """
 )
 
 _SAMPLED_TEMPLATE = (
     _HEADER
-    + '''{load_reference}
-
-@numba.njit(**_JIT)
-def sample(Wf, W, m, lo, k, dt, ref_tab, ref_idx, time_tab, time_idx, noise, count, arrays):
-    """The controller's sample at step k: measure, evaluate, hold."""
-    shared = noise.shape[0] == 1
-    for j in range({width}):
-        i = 0 if shared else lo + min(j, m - 1)
-        for a in range({nx}):
-            W[{RM} + a, j] = W[{RX} + a, j]
-        for a in range({n_meas}):
-            W[{RM} + a, j] = W[{RX} + a, j] + noise[i, count, a]
-    load_reference(W, m, ref_tab, ref_idx, lo, 2 * k)
-{sample_time}    stage_c(Wf, k * dt, arrays)
-
-
-@numba.njit(nogil=True, **_JIT)
+    + '''@numba.njit(nogil=True, **_JIT)
 def chunk(c, x_init, P, prow, ref_tab, ref_idx, time_tab, time_idx, noise, dt, n_steps, hold,
           n_delay, queue, out_idx, X, U, D, Y, arrays):
     lo = c * {width}
     m = min({width}, x_init.shape[0] - lo)
     Wf = np.zeros({rows} * {width})
-    W = numba.carray(data_pointer(Wf), ({rows}, {width}))
+    Wp = data_pointer(Wf)
+    W = numba.carray(Wp, ({rows}, {width}))
     for j in range({width}):
         i = lo + min(j, m - 1)
         for a in range({nx}):
@@ -942,8 +939,15 @@ def chunk(c, x_init, P, prow, ref_tab, ref_idx, time_tab, time_idx, noise, dt, n
     slot = 0
     for k in range(n_steps + 1):
         if k % hold == 0 and (k < n_steps or n_steps % hold == 0):
-            sample(Wf, W, m, lo, k, dt, ref_tab, ref_idx, time_tab, time_idx, noise, count, arrays)
-            count += 1
+            # the controller's sample at step k: measure, evaluate, hold
+            shared = noise.shape[0] == 1
+            for j in range({width}):
+                i = 0 if shared else lo + min(j, m - 1)
+                for a in range({nx}):
+                    W[{RM} + a, j] = W[{RX} + a, j]
+                for a in range({n_meas}):
+                    W[{RM} + a, j] = W[{RX} + a, j] + noise[i, count, a]
+{sample}            count += 1
             q = tail % queue
             for a in range({n_in}):
                 for j in range({width}):
@@ -977,6 +981,6 @@ def chunk(c, x_init, P, prow, ref_tab, ref_idx, time_tab, time_idx, noise, dt, n
                 W[{RUP} + a, j] = W[{RD} + a, j]
             for a in range({nx}):
                 W[{RY} + a, j] = W[{RX} + a, j]
-{stages}
+{stages}    return Wf.size  # W is a raw view of Wf: this use keeps Wf alive to the end
 '''
 )
