@@ -18,9 +18,11 @@ nonholo alternate. Rows (the targets of the compiled-core issue):
 
 Usage::
 
-    python benchmarks/bench_core.py [--quick] [--single] [--json FILE]
+    python benchmarks/bench_core.py [--quick] [--single] [--cpu] [--json FILE]
 
-``--single`` runs rows 2 and 3 only (the single runs), with more repetitions.
+``--single`` runs rows 2 and 3 only (the single runs), with more repetitions; ``--cpu`` times
+them (nonholo's and C's) by process CPU time instead of wall time, which a machine loaded by
+other processes slows much less (it does not count the time the process waits for a core).
 """
 
 from __future__ import annotations
@@ -56,13 +58,31 @@ def run_c(exe: Path, *args: Any) -> dict[str, Any]:
     return json.loads(out.stdout)
 
 
-def median_time(fn: Any, reps: int) -> float:
+def median_time(fn: Any, reps: int, clock: Any = time.perf_counter) -> float:
     times = []
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return float(np.median(times))
+
+
+def c_cpu_seconds(exe: Path, *args: Any) -> float:
+    """CPU seconds (user + system) of one of the C program's repetitions.
+
+    The program runs ``REPS + 1`` repetitions (one warm-up); its process's CPU time, from
+    ``getrusage(RUSAGE_CHILDREN)``, over them (its start-up, about a millisecond, is included:
+    the C figure errs on the slow side).
+    """
+    import resource
+
+    def used() -> float:
+        r = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return r.ru_utime + r.ru_stime
+
+    before = used()
+    run_c(exe, *args)
+    return (used() - before) / (int(args[3]) + 1)
 
 
 def paper_setup(n: int) -> tuple[Any, Any, Any, np.ndarray]:
@@ -90,6 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions, smaller batches")
     ap.add_argument("--single", action="store_true", help="rows 2 and 3 only (the single runs)")
+    ap.add_argument("--cpu", action="store_true", help="rows 2 and 3 by CPU time, not wall time")
+    ap.add_argument("--scenarios", nargs="+", metavar="NAME", help="row 3 for these scenarios only")
     ap.add_argument("--json", help="also write the table as JSON to this file")
     args = ap.parse_args(argv)
     reps = 3 if args.quick else 9 if args.single else 5
@@ -121,14 +143,21 @@ def main(argv: list[str] | None = None) -> int:
     plant, ctrl, ref, q0 = paper_setup(1)
     run = lambda: nh.simulate(plant, ctrl, ref, q0, t_final=20.0, dt=1e-3)  # noqa: E731
     run()
-    ours_s = median_time(run, reps)
-    c1 = run_c(exe, 1, 20000, 1, reps, 0.0)
-    row("paper loop, one robot, 20 s at 1 ms (time / C time)", ours_s / c1["wall_median"],
-        "<= 2", f"{ours_s * 1e3:.1f} ms vs C {c1['wall_median'] * 1e3:.1f} ms")  # fmt: skip
-    c_single = c1["robot_steps_per_s"]
+    clock = time.process_time if args.cpu else time.perf_counter
+    ours_s = median_time(run, 4 * reps if args.cpu else reps, clock)
+    if args.cpu:
+        c_s = c_cpu_seconds(exe, 1, 20000, 1, 4 * reps, 0.0)
+    else:
+        c_s = run_c(exe, 1, 20000, 1, reps, 0.0)["wall_median"]
+    what = "CPU time" if args.cpu else "time"
+    row(f"paper loop, one robot, 20 s at 1 ms ({what} / C {what})", ours_s / c_s,
+        "<= 2", f"{ours_s * 1e3:.1f} ms vs C {c_s * 1e3:.1f} ms")  # fmt: skip
+    c_single = 20000 / c_s
 
     # 3. every shipped platform scenario, as shipped
     for path in sorted((ROOT / "scenarios").glob("*.toml")):
+        if args.scenarios and path.stem not in args.scenarios:
+            continue
         try:
             sc = load_scenario(path)
         except ScenarioError as exc:  # a study file (mm_robust.toml), not one scenario
@@ -137,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         if not isinstance(sc.plant, nh.Platform | nh.KinematicPlatform):
             continue
         sc.run()
-        secs = median_time(sc.run, reps)
+        secs = median_time(sc.run, 4 * reps if args.cpu else reps, clock)
         steps = round(sc.sim.get("t_final", 20.0) / sc.sim.get("dt", 1e-3))
         n = np.atleast_2d(np.asarray(sc.q0)).shape[0]
         rate = n * steps / secs
