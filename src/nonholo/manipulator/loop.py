@@ -141,28 +141,20 @@ class ManipulatorLoop:
         reference's identity, the platform's offset and the grid: a run again with the same
         reference (a scenario run twice, a benchmark) does not sample it again.
         """
-        from nonholo.simulate import (
-            _COMPOSED_KEPT,
-            _REF_TABLES,
-            _half_step_times,
-            _reference_table,
-        )
+        from nonholo.simulate import _REF_TABLES, _half_step_times, _reference_table
 
         d = self.plant.com_offset
-        memo = ("manipulator", id(reference), np.asarray(d, float).tobytes(), float(dt), n_steps)
-        hit = _REF_TABLES.get(memo)
-        if hit is not None and hit[0] is reference:
-            _REF_TABLES.move_to_end(memo)
-            return hit[1]
+        what = ("manipulator", np.asarray(d, float).tobytes(), float(dt), n_steps)
+        table = _REF_TABLES.get((reference,), what)
+        if table is not None:
+            return table
         t = _half_step_times(n_steps, dt, reference.duration)
         table = np.zeros((1, t.size, MM_REF_ROWS))
         if reference.base is not None:
             table[:, :, :9] = _reference_table(reference.base, d, dt, n_steps, 1)[0][:1]
         ee = reference.end_effector.sample(t)
         table[0, :, 9:12], table[0, :, 12:15], table[0, :, 15:18] = ee.p, ee.p_dot, ee.p_ddot
-        _REF_TABLES[memo] = (reference, table)
-        while len(_REF_TABLES) > _COMPOSED_KEPT:
-            _REF_TABLES.popitem(last=False)
+        _REF_TABLES.put((reference,), what, table)
         return table
 
     def label(self, n: int) -> str:
