@@ -18,7 +18,10 @@ nonholo alternate. Rows (the targets of the compiled-core issue):
 
 Usage::
 
-    python benchmarks/bench_core.py [--quick] [--json FILE]
+    python benchmarks/bench_core.py [--quick] [--json FILE] [--only WORD ...]
+
+``--only`` keeps the rows whose name holds one of the words (``--only path_follow neural``:
+the path_follow scenario and the neural batch), each still against its own C run.
 """
 
 from __future__ import annotations
@@ -88,7 +91,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions, smaller batches")
     ap.add_argument("--json", help="also write the table as JSON to this file")
+    ap.add_argument("--only", nargs="+", metavar="WORD",
+                    help="only the rows whose name contains one of these words")  # fmt: skip
     args = ap.parse_args(argv)
+
+    def wanted(name: str) -> bool:
+        return not args.only or any(word in name for word in args.only)
+
     reps = 3 if args.quick else 5
     import nonholo as nh
     from nonholo import compare as cmp
@@ -105,26 +114,31 @@ def main(argv: list[str] | None = None) -> int:
 
     # 1. batch paper loop
     n_batch = 2000 if args.quick else 10_000
-    plant, ctrl, ref, q0 = paper_setup(n_batch)
-    run = lambda: nh.simulate(plant, ctrl, ref, q0, t_final=2.0, dt=1e-3, output_every=20)  # noqa: E731
-    run()  # compile or load the cache
-    ours = n_batch * 2000 / median_time(run, reps)
-    c = run_c(exe, n_batch, 2000, 2, reps, 0.0)["robot_steps_per_s"]
-    row(f"paper loop, batch {n_batch}, 2 s, 2 threads", ours / c, ">= 0.5",
-        f"{ours / 1e6:.1f} vs C {c / 1e6:.1f} M robot-steps/s")  # fmt: skip
+    name = f"paper loop, batch {n_batch}, 2 s, 2 threads"
+    if wanted(name):
+        plant, ctrl, ref, q0 = paper_setup(n_batch)
+        run = lambda: nh.simulate(plant, ctrl, ref, q0, t_final=2.0, dt=1e-3, output_every=20)  # noqa: E731
+        run()  # compile or load the cache
+        ours = n_batch * 2000 / median_time(run, reps)
+        c = run_c(exe, n_batch, 2000, 2, reps, 0.0)["robot_steps_per_s"]
+        row(name, ours / c, ">= 0.5", f"{ours / 1e6:.1f} vs C {c / 1e6:.1f} M robot-steps/s")
 
-    # 2. one robot, 20 s, every step
-    plant, ctrl, ref, q0 = paper_setup(1)
-    run = lambda: nh.simulate(plant, ctrl, ref, q0, t_final=20.0, dt=1e-3)  # noqa: E731
-    run()
-    ours_s = median_time(run, reps)
+    # 2. one robot, 20 s, every step (its C run is the single-robot rate of section 3 too)
     c1 = run_c(exe, 1, 20000, 1, reps, 0.0)
-    row("paper loop, one robot, 20 s at 1 ms (time / C time)", ours_s / c1["wall_median"],
-        "<= 2", f"{ours_s * 1e3:.1f} ms vs C {c1['wall_median'] * 1e3:.1f} ms")  # fmt: skip
+    name = "paper loop, one robot, 20 s at 1 ms (time / C time)"
+    if wanted(name):
+        plant, ctrl, ref, q0 = paper_setup(1)
+        run = lambda: nh.simulate(plant, ctrl, ref, q0, t_final=20.0, dt=1e-3)  # noqa: E731
+        run()
+        ours_s = median_time(run, reps)
+        row(name, ours_s / c1["wall_median"], "<= 2",
+            f"{ours_s * 1e3:.1f} ms vs C {c1['wall_median'] * 1e3:.1f} ms")  # fmt: skip
     c_single = c1["robot_steps_per_s"]
 
     # 3. every shipped platform scenario, as shipped
     for path in sorted((ROOT / "scenarios").glob("*.toml")):
+        if not wanted(f"{path.name} as shipped"):
+            continue
         try:
             sc = load_scenario(path)
         except ScenarioError as exc:  # a study file (mm_robust.toml), not one scenario
@@ -146,8 +160,10 @@ def main(argv: list[str] | None = None) -> int:
     n_rc = 500 if args.quick else 2000
     rng = np.random.default_rng(2)
     q0 = np.asarray(sc.q0, dtype=float) + rng.normal(0, 0.2, (n_rc, 3))
-    c_batch = run_c(exe, n_rc, 5000, 2, reps, 0.0)["robot_steps_per_s"]
-    for name in ("backstepping", "robust_damping", "sliding_mode", "adaptive", "neural"):
+    laws = [name for name in ("backstepping", "robust_damping", "sliding_mode", "adaptive", "neural")
+            if wanted(f"robust_circle, {name}, batch")]  # fmt: skip
+    c_batch = run_c(exe, n_rc, 5000, 2, reps, 0.0)["robot_steps_per_s"] if laws else 0.0
+    for name in laws:
         p, k = cmp.CONTROLLERS[name](sc)
         batch = dataclasses.replace(sc, plant=p, controller=k, q0=q0)
         batch = dataclasses.replace(batch, V0=np.zeros((n_rc, 2)))
@@ -159,6 +175,8 @@ def main(argv: list[str] | None = None) -> int:
             target, f"{ours / 1e6:.2f} vs C {c_batch / 1e6:.1f} M robot-steps/s")  # fmt: skip
 
     # 5. first run in a fresh process: empty and warm cache, against a bare import
+    if not wanted("robust_circle first run"):
+        return _finish(rows, work, args.json)
     env = dict(os.environ)
     cold = Path(tempfile.mkdtemp())
     env["NONHOLO_CACHE_DIR"] = str(cold)
@@ -174,9 +192,13 @@ def main(argv: list[str] | None = None) -> int:
     row("robust_circle first run, warm cache (time / bare import)", t_warm / t_bare, "<= 1.5",
         f"{t_warm:.2f} s vs {t_bare:.2f} s")  # fmt: skip
     shutil.rmtree(cold, ignore_errors=True)
+    return _finish(rows, work, args.json)
+
+
+def _finish(rows: list[dict[str, Any]], work: Path, json_file: str | None) -> int:
     shutil.rmtree(work, ignore_errors=True)
-    if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1))
+    if json_file:
+        Path(json_file).write_text(json.dumps(rows, indent=1))
     return 0
 
 

@@ -129,10 +129,11 @@ def test_adaptive_loop_with_a_held_controller_matches_numpy() -> None:
 
 # ---------------------------------------------------------------------- neural
 @pytest.mark.slow
-@pytest.mark.parametrize(("n_grid", "coulomb"), [(3, 0.0), (2, 0.2)])
+@pytest.mark.parametrize(("n_grid", "coulomb"), [(3, 0.0), (2, 0.2), (5, 0.0)])
 def test_neural_loop_with_mismatch_matches_numpy(n_grid: int, coulomb: float) -> None:
     # the nominal model lacks (or misjudges) the plant's friction; kz > 0 runs the
-    # robustifying term; the second case's nominal model has Coulomb friction of its own
+    # robustifying term; the second case's nominal model has Coulomb friction of its own;
+    # n_grid = 5 is above UNROLL_GRID: the compiled form that loops over the basis
     plant = _plant()
     nominal = nh.Platform(
         nh.PlatformParams(

@@ -192,6 +192,31 @@ def test_sincos_is_within_an_ulp_of_libm_and_nan_for_nan_and_inf() -> None:
         assert all(math.isnan(v) for v in mathlib.sincos(a))
 
 
+def test_exp_is_within_an_ulp_of_numpy_and_keeps_its_limits() -> None:
+    # The compiled forms' own exponential (vectorisable, unlike libm's): fdlibm's, within an ulp
+    # for every normal result; the Gaussians of the neural law take it at -0.5 d^2 <= 0.
+    jit.ensure_compiled()
+    rng = np.random.default_rng(6)
+    x = np.concatenate(
+        [
+            rng.uniform(-40.0, 0.0, 3000),  # the Gaussians' range
+            rng.uniform(-708.0, 709.0, 3000),  # every normal result
+            np.arange(-20, 21) * math.log(2.0),  # where the reduction switches k
+            [0.0, -0.0, 1e-300, -1e-17, 709.78, -708.39],
+        ]
+    )
+    got = np.array([mathlib.exp(v) for v in x])
+    want = np.exp(x)
+    assert np.all(np.abs(got - want) <= np.spacing(want))
+    # subnormal results, within a spacing of the smallest; 0, inf and nan at the limits
+    tiny = np.linspace(-745.0, -709.0, 200)
+    sub = np.array([mathlib.exp(v) for v in tiny])
+    np.testing.assert_allclose(sub, np.exp(tiny), rtol=1e-12, atol=5e-324)
+    assert mathlib.exp(-746.0) == 0.0 and mathlib.exp(-math.inf) == 0.0
+    assert mathlib.exp(710.0) == math.inf and mathlib.exp(math.inf) == math.inf
+    assert math.isnan(mathlib.exp(math.nan))
+
+
 @pytest.mark.parametrize("loop", ["dynamic", "kinematic"])
 def test_large_headings_match_numpy(loop: str) -> None:
     # One robot starts 2e6 rad round (past the two-part reduction's range, inside the

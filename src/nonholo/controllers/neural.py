@@ -125,6 +125,7 @@ from nonholo.controllers.base import (
 )
 from nonholo.kernels.builder import Builder, compiled_method, copy2
 from nonholo.kernels.jit import kernel
+from nonholo.kernels.mathlib import exp
 from nonholo.models.platform import (
     _P_HALF,
     _P_M11,
@@ -136,7 +137,7 @@ from nonholo.models.platform import (
 )
 from nonholo.references.base import RefSample
 
-__all__ = ["MAX_BASIS", "NeuralCompensator"]
+__all__ = ["MAX_BASIS", "UNROLL_GRID", "NeuralCompensator"]
 
 #: Most basis functions per row (``n_grid**3``): n_grid = 16, 8192 weights, 64 KiB per robot
 #: in every state vector the integrator forms and in every stored sample (1.25 GiB per robot
@@ -360,11 +361,13 @@ class NeuralCompensator(TorqueController):
     def compile_output(self, b: Builder) -> Callable[[str, int, int, int], None] | None:
         """Compiled twin of :meth:`output`: ``emit(t, x, ref, out)`` writes ``tau, V_c, z_dot``.
 
-        The grid's axis (centres over the width) is a shared array; the Gaussians of the four
-        inputs along it take ``4 n_grid`` scratch rows, and the basis functions (their
-        products) are formed where they are used. None when the velocity law has no compiled
-        form, or a subclass changed the basis or the nominal model's terms that
-        :meth:`output` calls.
+        The Gaussians of the four inputs along the grid's axis take ``4 n_grid`` scratch rows,
+        and the basis functions (their products) are formed where they are used. Up to
+        :data:`UNROLL_GRID` centres per axis, each Gaussian and each basis function is a call
+        of its own in the generated loop (its centres packed as rows), so that the loop has no
+        inner loop and vectorises over robots; larger grids run one kernel with loops. None
+        when the velocity law has no compiled form, or a subclass changed the basis or the
+        nominal model's terms that :meth:`output` calls.
         """
         if compiled_method(self, "compile_output", "output", "basis") is None:
             return None
@@ -379,14 +382,40 @@ class NeuralCompensator(TorqueController):
             self.k4, self.learning_rate, self.kappa, self.kz, self.weight_bound,
             *self.input_scale, (self.n_grid - 1) / 2.0,
         )  # fmt: skip
-        axis = b.array(self._axis_over_h)
         n = self.n_grid
         s = b.scratch(4)  # V_c, V_c_dot
         g = b.scratch(4 * n)  # the Gaussians of v, w, v_c_dot, w_c_dot along the axis
+        acc = b.scratch(_N_ACC)  # the sums over the basis and the per-robot factors
+        nb = n**3
+        if n > UNROLL_GRID:
+            axis = b.array(self._axis_over_h)
+
+            def emit(t: str, x: int, ref: int, out: int) -> None:
+                emit_rate(t, x, x + 3, ref, s)
+                b.call(_neural_output, x + 3, x + 5, s, p, coulomb, k, g, acc, n, axis, out)
+                b.call(copy2, s, out + 2)
+
+            return emit
+        centres = b.params(*self._axis_over_h)
 
         def emit(t: str, x: int, ref: int, out: int) -> None:
+            # one call per Gaussian and per basis function: no loop inside the loop over
+            # robots, which LLVM would not unroll before vectorising
             emit_rate(t, x, x + 3, ref, s)
-            b.call(_neural_output, x + 3, x + 5, s, p, coulomb, k, g, n, axis, out)
+            z = x + 5
+            b.call(_neural_start, x + 3, s, k, acc)
+            for i in range(4):  # the inputs v, w (rows of V) and v_c_dot, w_c_dot
+                row = x + 3 + i if i < 2 else s + i
+                for a in range(n):
+                    b.call(_neural_gauss, row, k + _N_SCALE + i, k + _N_INV_H, centres + a,
+                           g + i * n + a)  # fmt: skip
+            for a in range(n):
+                for c in range(n):
+                    for e in range(n):
+                        i1 = (a * n + c) * n + e
+                        b.call(_neural_basis, g + a, g + n + c, g + 2 * n + e, g + 3 * n + e,
+                               z + i1, z + nb + i1, acc, out + 4 + i1, out + 4 + nb + i1)  # fmt: skip
+            b.call(_neural_torque, x + 3, s, p, coulomb, k, acc, out)
             b.call(copy2, s, out + 2)
 
         return emit
@@ -395,6 +424,63 @@ class NeuralCompensator(TorqueController):
 # ---------------------------------------------------------------------- compiled form
 # Rows packed by NeuralCompensator.compile_output, relative to its first row.
 _N_K4, _N_F, _N_KAPPA, _N_KZ, _N_WM, _N_SCALE, _N_INV_H = 0, 1, 2, 3, 4, 5, 9
+# Scratch rows of the sums: f1_hat, f2_hat, |W|^2; the factors F e1, F e2 and kappa F |e|.
+_A_F1, _A_F2, _A_NORM2, _A_FE1, _A_FE2, _A_DECAY = range(6)
+_N_ACC = 6
+#: Most centres per axis whose compiled form is written out call by call (4: 64 basis
+#: functions, 16 + 64 calls a stage); larger grids loop inside one kernel.
+UNROLL_GRID = 4
+
+
+@kernel
+def _neural_start(W, j, V, s, k, acc):
+    """Zero the sums of robot j and form its factors of the weight rates (the e-modification)."""
+    e1, e2 = W[s, j] - W[V, j], W[s + 1, j] - W[V + 1, j]
+    F = W[k + _N_F, j]
+    W[acc + _A_F1, j], W[acc + _A_F2, j], W[acc + _A_NORM2, j] = 0.0, 0.0, 0.0
+    W[acc + _A_FE1, j], W[acc + _A_FE2, j] = F * e1, F * e2
+    W[acc + _A_DECAY, j] = W[k + _N_KAPPA, j] * F * math.sqrt(e1 * e1 + e2 * e2)
+
+
+@kernel
+def _neural_gauss(W, j, x, scale, inv_h, c, out):
+    """One factor ``g(x)`` of :meth:`NeuralCompensator.basis`: the input in row x over its scale."""
+    d = (W[x, j] / W[scale, j]) * W[inv_h, j] - W[c, j]
+    W[out, j] = exp(-0.5 * (d * d))
+
+
+@kernel
+def _neural_basis(W, j, ga, gb, gc1, gc2, z1, z2, acc, o1, o2):
+    """One basis function of both rows: its terms of f1_hat, f2_hat, |W|^2 and its weight rates."""
+    vw = W[ga, j] * W[gb, j]
+    sig1, sig2 = vw * W[gc1, j], vw * W[gc2, j]
+    w1, w2 = W[z1, j], W[z2, j]
+    W[acc + _A_F1, j] += w1 * sig1  # w_i^T sigma(x_i)
+    W[acc + _A_F2, j] += w2 * sig2
+    W[acc + _A_NORM2, j] += w1 * w1 + w2 * w2
+    decay = W[acc + _A_DECAY, j]
+    W[o1, j] = W[acc + _A_FE1, j] * sig1 - decay * w1  # e-modification
+    W[o2, j] = W[acc + _A_FE2, j] * sig2 - decay * w2
+
+
+@kernel
+def _neural_torque(W, j, V, s, p, coulomb, k, acc, out):
+    """The torque of robot j from its sums: Backstepping's nominal torque plus the network."""
+    v, w = W[V, j], W[V + 1, j]
+    e1, e2 = W[s, j] - v, W[s + 1, j] - w
+    vd1, vd2 = W[s + 2, j], W[s + 3, j]
+    kr = W[k + _N_KZ, j] * (math.sqrt(W[acc + _A_NORM2, j]) + W[k + _N_WM, j])  # -gamma / V~
+    # Bbar tau = f0 + K V~ + f1_hat - gamma, with f0 + K V~ Backstepping's nominal torque
+    if coulomb:
+        b1, b2 = _bias_coulomb(W, j, V, p)
+    else:
+        b1, b2 = _bias_viscous(W, j, V, p)
+    k4 = W[k + _N_K4, j]
+    u1 = W[p + _P_M11, j] * (vd1 + k4 * e1) + b1 + W[acc + _A_F1, j] + kr * e1
+    u2 = W[p + _P_M22, j] * (vd2 + k4 * e2) + b2 + W[acc + _A_F2, j] + kr * e2
+    half, R = W[p + _P_HALF, j], W[p + _P_R, j]  # Bbar^-1 = (rho/2) [[1, 1/R], [1, -1/R]]
+    W[out, j] = half * (u1 + u2 / R)
+    W[out + 1, j] = half * (u1 - u2 / R)
 
 
 @kernel
@@ -402,54 +488,28 @@ def _gaussians(W, j, x, inv_h, n, axis, out):
     """``g(x)`` of :meth:`NeuralCompensator.basis` along the grid's axis, into n rows."""
     for a in range(n):
         d = x * inv_h - axis[a]
-        W[out + a, j] = math.exp(-0.5 * (d * d))
+        W[out + a, j] = exp(-0.5 * (d * d))
 
 
 @kernel
-def _neural_output(W, j, V, z, s, p, coulomb, k, g, n, axis, out):
+def _neural_output(W, j, V, z, s, p, coulomb, k, g, acc, n, axis, out):
     """``NeuralCompensator.output`` of robot j given ``V_c, V_c_dot`` at ``s``: tau, z_dot.
 
-    ``p`` is the nominal model's ``Platform.pack``, ``k`` the compensator's rows, ``g`` the
-    4 n scratch rows of the Gaussians.
+    The form of grids above :data:`UNROLL_GRID`: the calls the smaller grids make one by one,
+    in loops. ``p`` is the nominal model's ``Platform.pack``, ``k`` the compensator's rows,
+    ``g`` the 4 n scratch rows of the Gaussians, ``acc`` the sums'.
     """
-    v, w = W[V, j], W[V + 1, j]
-    e1, e2 = W[s, j] - v, W[s + 1, j] - w
-    vd1, vd2 = W[s + 2, j], W[s + 3, j]
     sc, inv_h = k + _N_SCALE, W[k + _N_INV_H, j]
-    _gaussians(W, j, v / W[sc, j], inv_h, n, axis, g)  # the factors of the basis
-    _gaussians(W, j, w / W[sc + 1, j], inv_h, n, axis, g + n)
-    _gaussians(W, j, vd1 / W[sc + 2, j], inv_h, n, axis, g + 2 * n)
-    _gaussians(W, j, vd2 / W[sc + 3, j], inv_h, n, axis, g + 3 * n)
+    _neural_start(W, j, V, s, k, acc)
+    _gaussians(W, j, W[V, j] / W[sc, j], inv_h, n, axis, g)  # the factors of the basis
+    _gaussians(W, j, W[V + 1, j] / W[sc + 1, j], inv_h, n, axis, g + n)
+    _gaussians(W, j, W[s + 2, j] / W[sc + 2, j], inv_h, n, axis, g + 2 * n)
+    _gaussians(W, j, W[s + 3, j] / W[sc + 3, j], inv_h, n, axis, g + 3 * n)
     nb = n * n * n
-    norm2 = 0.0
-    for i in range(2 * nb):
-        norm2 += W[z + i, j] * W[z + i, j]
-    kr = W[k + _N_KZ, j] * (math.sqrt(norm2) + W[k + _N_WM, j])  # -gamma / V~
-    err_norm = math.sqrt(e1 * e1 + e2 * e2)
-    F = W[k + _N_F, j]
-    decay = W[k + _N_KAPPA, j] * F * err_norm
-    f1, f2 = 0.0, 0.0
     for a in range(n):
         for c in range(n):
-            vw = W[g + a, j] * W[g + n + c, j]
             for e in range(n):
                 i1 = (a * n + c) * n + e
-                i2 = nb + i1
-                sig1 = vw * W[g + 2 * n + e, j]
-                sig2 = vw * W[g + 3 * n + e, j]
-                w1, w2 = W[z + i1, j], W[z + i2, j]
-                f1 += w1 * sig1  # w_i^T sigma(x_i)
-                f2 += w2 * sig2
-                W[out + 4 + i1, j] = F * sig1 * e1 - decay * w1  # e-modification
-                W[out + 4 + i2, j] = F * sig2 * e2 - decay * w2
-    # Bbar tau = f0 + K V~ + f1_hat - gamma, with f0 + K V~ Backstepping's nominal torque
-    if coulomb:
-        b1, b2 = _bias_coulomb(W, j, V, p)
-    else:
-        b1, b2 = _bias_viscous(W, j, V, p)
-    k4 = W[k + _N_K4, j]
-    u1 = W[p + _P_M11, j] * (vd1 + k4 * e1) + b1 + f1 + kr * e1
-    u2 = W[p + _P_M22, j] * (vd2 + k4 * e2) + b2 + f2 + kr * e2
-    half, R = W[p + _P_HALF, j], W[p + _P_R, j]  # Bbar^-1 = (rho/2) [[1, 1/R], [1, -1/R]]
-    W[out, j] = half * (u1 + u2 / R)
-    W[out + 1, j] = half * (u1 - u2 / R)
+                _neural_basis(W, j, g + a, g + n + c, g + 2 * n + e, g + 3 * n + e, z + i1,
+                              z + nb + i1, acc, out + 4 + i1, out + 4 + nb + i1)  # fmt: skip
+    _neural_torque(W, j, V, s, p, coulomb, k, acc, out)

@@ -1,11 +1,12 @@
-"""Shared mathematics of the compiled forms: a vectorisable sine and cosine.
+"""Shared mathematics of the compiled forms: a vectorisable sine and cosine, and exp.
 
 Components call :func:`sincos` instead of ``math.cos``/``math.sin`` in their compiled forms:
 LLVM cannot vectorise a loop over robots that calls libm (numba has vector versions only with
 Intel's SVML, which the llvmlite wheels are not built for), and this polynomial is a plain
 function of its argument. It agrees with libm within 1.2e-16 for |a| < :data:`SINCOS_MAX`
 (8e8 rad), so a compiled form and its numpy form (which uses libm through numpy) agree to
-~1e-15 relative, not bit for bit.
+~1e-15 relative, not bit for bit. :func:`exp` is fdlibm's exponential (within 1 ulp of numpy's
+for every normal result), for the same reason.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import numpy as np
 
 from nonholo.kernels.jit import kernel
 
-__all__ = ["SINCOS_MAX", "sincos"]
+__all__ = ["SINCOS_MAX", "exp", "sincos"]
 
 # Sun's fdlibm (FreeBSD k_sin.c, k_cos.c, e_rem_pio2.c): a Cody-Waite reduction by pi/2 and
 # the minimax polynomials on [-pi/4, pi/4], with the reduced argument's low word dropped. A
@@ -61,3 +62,43 @@ def sincos(a):
     c = -c if (quarter == 1.0) | (quarter == 2.0) else c
     s = -s if quarter >= 2.0 else s
     return c, s
+
+
+# Sun's fdlibm e_exp.c: exp(x) = 2**k exp(r), x = k ln2 + r, |r| <= ln2 / 2, with exp(r) from
+# a rational form of a degree-10 minimax polynomial (error < 1 ulp).
+_INV_LN2 = 1.44269504088896338700e00
+_LN2_HI = 6.93147180369123816490e-01  # its low 32 bits are zero: k * _LN2_HI is exact
+_LN2_LO = 1.90821492927058770002e-10
+_P1, _P2, _P3 = 1.66666666666666019037e-01, -2.77777777770155933842e-03, 6.61375632143793436117e-05
+_P4, _P5 = -1.65339022054652515390e-06, 4.13813679705723846039e-08
+_EXP_OVER = 7.09782712893383973096e02  # exp(x) = inf above it
+_EXP_UNDER = -7.45133219101941108420e02  # and 0 below it
+#: 2**m for m = -550 .. 550: 2**k is 2**(k // 2) 2**(k - k // 2), two exact factors even
+#: where 2**k itself is subnormal or overflows. A table, not the exponent's bits: numba's
+#: scalar ``view`` (a bit cast) stops LLVM vectorising the loops that inline it, a gather does not.
+_POW2 = np.ldexp(1.0, np.arange(-550, 551))
+
+
+@kernel
+def exp(x):
+    """``exp(x)``, within 1 ulp of numpy's for a normal result; 0, inf and nan as numpy's.
+
+    A plain function of its argument (no libm call), so that loops over robots that call it
+    vectorise. Results below the smallest normal number (x < -708.4) are rounded once more
+    (to the subnormal's spacing).
+    """
+    kf = np.rint(x * _INV_LN2)  # ternaries, not min/max: LLVM turns them into selects
+    kf = kf if kf < 1100.0 else 1100.0
+    kf = kf if kf > -1100.0 else -1100.0  # a nan stays 1100 here; it is returned below
+    hi = x - kf * _LN2_HI
+    lo = kf * _LN2_LO
+    r = hi - lo
+    t = r * r
+    c = r - t * (_P1 + t * (_P2 + t * (_P3 + t * (_P4 + t * _P5))))
+    y = 1.0 - ((lo - (r * c) / (2.0 - c)) - hi)
+    k = np.int64(kf)
+    k1 = k >> 1
+    y = y * _POW2[k1 + 550] * _POW2[k - k1 + 550]
+    y = y if x < _EXP_OVER else np.inf
+    y = y if x > _EXP_UNDER else 0.0
+    return y if x == x else x
