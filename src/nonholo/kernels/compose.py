@@ -181,7 +181,7 @@ def _function(name: str, args: str, lines: list[str], rows: int, width: int) -> 
     return (
         f"@numba.njit(**_JIT)\ndef {name}(Wp, {args}, arrays):\n"
         f"    W = numba.carray(Wp, ({rows}, {width}))\n"
-        f"    for j in range({width}):\n{_block(lines, 8)}\n\n"
+        f"{_block(_robots(width, lines), 4)}\n\n"
     )
 
 
@@ -196,11 +196,50 @@ def _per_row(n: int, line: Callable[[Callable[[int], str]], list[str]]) -> list[
 
     ``line`` receives ``r``, which writes row ``base + a``: the literal row while the block
     has at most :data:`UNROLL_ROWS` rows (one statement per row), else ``base + a`` inside
-    ``for a in range(n)``.
+    ``for a in range(n)``, a loop that :func:`_robots` puts around the loop over the robots
+    (rows outside, robots inside: each statement then runs over a row's contiguous robots,
+    which LLVM vectorises; the other way round it strides over the rows, scalar).
     """
     if n <= UNROLL_ROWS:
         return [stmt for a in range(n) for stmt in line(lambda base, a=a: str(base + a))]
-    return [f"for a in range({n}):", *("    " + stmt for stmt in line(lambda base: f"{base} + a"))]
+    return [f"{_ROWS} {n}", *line(lambda base: f"{base} + a"), _END_ROWS]
+
+
+_ROWS, _END_ROWS = "#rows", "#end rows"
+
+
+def _robots(width: int, lines: list[str]) -> list[str]:
+    """Robot j's statements ``lines`` as loops over the chunk's ``width`` robots.
+
+    The statements run in ``for j in range(width)``; a block of :func:`_per_row` rows in a
+    loop over its rows becomes ``for a: for j:`` of its own, between the loops over the robots
+    of the statements before and after it. The robots are independent (robot j touches column
+    j of the table only), so splitting the loop over them changes no result.
+    """
+    out: list[str] = []
+    plain: list[str] = []
+    block: list[str] | None = None
+    rows = 0
+
+    def flush() -> None:
+        if plain:
+            out.extend([f"for j in range({width}):", *("    " + stmt for stmt in plain)])
+            plain.clear()
+
+    for stmt in lines:
+        if block is None and stmt.startswith(_ROWS + " "):
+            flush()
+            block, rows = [], int(stmt.split()[1])
+        elif block is not None and stmt == _END_ROWS:
+            out.extend([f"for a in range({rows}):", f"    for j in range({width}):"])
+            out.extend("        " + row for row in block)
+            block = None
+        elif block is not None:
+            block.append(stmt)
+        else:
+            plain.append(stmt)
+    flush()
+    return out
 
 
 def _copy_rows(n: int, src: int, dst: int) -> list[str]:
@@ -319,8 +358,7 @@ def compose(
         t = ("t", "t + h2", "t + h2", "(k + 1) * dt")[s - 1]
         lines = []
         if s == 1:
-            lines += [f"for j in range({width}):"]
-            lines += ["    " + line for line in _copy_rows(nx, RX, RY)]
+            lines += _robots(width, _copy_rows(nx, RX, RY))
         if s != 3:  # stage 3 reads stage 2's reference, at the same time
             r = f"r + {(0, 1, 1, 2)[s - 1]}"
             lines += _reference_lines(ref_rows, width, RR, r)
@@ -333,7 +371,7 @@ def compose(
         if every_stage and s == 1:
             update += _copy_rows(nu, RUS, RU)
         update += _rk4_update(s, nx, RX, RY, RK1, RS, RK)
-        return [*lines, f"for j in range({width}):", *("    " + line for line in update)]
+        return [*lines, *_robots(width, update)]
 
     step_control = [line for s in (1, 2, 3, 4) for line in stage(s, True)]
     if every_stage:
@@ -347,15 +385,13 @@ def compose(
             + _block(step_held, 12)
         )
     # the law at the final time (its rate, into RK, is not used)
-    final_control = [f"for j in range({width}):"]
-    final_control += ["    " + line for line in _copy_rows(nx, RX, RY)]
+    final_control = _robots(width, _copy_rows(nx, RX, RY))
     final_control += [
         *_reference_lines(ref_rows, width, RR, "2 * n_steps"),
         *_time_lines(b.time_terms, width, "2 * n_steps"),
         "stage_cr(Wp, t_end, arrays)",
-        f"for j in range({width}):",
     ]
-    final_control += ["    " + line for line in _copy_rows(nu, RUS, RU)]
+    final_control += _robots(width, _copy_rows(nu, RUS, RU))
     prow, P = b.param_table()
     source = _TEMPLATE.format(
         imports=_imports(b),
@@ -428,8 +464,7 @@ def compose_sampled(
         if s != 3:
             stages += _time_lines(b.time_terms, width, f"2 * k + {(0, 1, 1, 2)[s - 1]}")
         stages.append(f"stage_r(Wp, {t}, arrays)")
-        stages.append(f"for j in range({width}):")
-        stages += ["    " + line for line in _rk4_update(s, nx, RX, RY, RK1, RS, RK)]
+        stages += _robots(width, _rk4_update(s, nx, RX, RY, RK1, RS, RK))
     prow, P = b.param_table()
     source = _SAMPLED_TEMPLATE.format(
         sample=_block(
