@@ -1152,6 +1152,12 @@ def _parse_manipulator(data: dict[str, Any], source: str) -> Scenario:
     er = TableReader(source, "end_effector", etab, ("type", *keys))
     ee_ref = er.build(cls, **{k: er.numbers(k) for k in keys if k in er.data})
 
+    for table in ("uncertainty", "robust"):  # both read the planar arm's regressor
+        if table in data and not isinstance(arm, PlanarArm):
+            raise ScenarioError(
+                f"{source}: [{table}] needs [arm] type = 'planar' (the whole-body laws' "
+                f"regressor is derived for a planar arm; this arm is a {type(arm).__name__})"
+            )
     if "uncertainty" in data and "montecarlo" not in data:  # what no controller knows
         plant = _uncertain_plant(source, plant, data["uncertainty"])
     laws: dict[str, Any] = {}
@@ -1292,10 +1298,14 @@ def _uncertain_plant(source: str, plant: MobileManipulator, table: Any) -> Distu
         joints[: min(2, n)] = amplitude[2 : 2 + min(2, n)]
         kw["wheel_disturbance"] = TorqueDisturbance("sinusoid", amplitude[:2], frequency)
         kw["joint_disturbance"] = TorqueDisturbance("sinusoid", joints, frequency)
+    if "joint_torque_limit" not in kw and isinstance(plant, DisturbedManipulator):
+        kw["joint_torque_limit"] = plant.joint_torque_limit  # [arm] joint_torque_limit
+    # the regressor holds the links and the wheels' friction; the rest of the plant is kept:
+    # its [payload] (the uncertainty's payload_mass comes on top) and its joints' friction
     return DisturbedManipulator(
-        true.platform, true.arm, mount=true.mount, gravity=true.gravity, payload=true.payload,
-        joint_friction=true.joint_friction, joint_coulomb=true.joint_coulomb,
-        joint_coulomb_width=true.joint_coulomb_width, **kw,
+        true.platform, true.arm, mount=true.mount, gravity=true.gravity, payload=plant.payload,
+        joint_friction=plant.joint_friction, joint_coulomb=plant.joint_coulomb,
+        joint_coulomb_width=plant.joint_coulomb_width, **kw,
     )  # fmt: skip
 
 

@@ -734,7 +734,7 @@ def _noise(sensor: Sensor | None, n: int, n_samples: int, n_meas: int) -> np.nda
         width = stream.std.size
         draws = [rng.standard_normal((n_samples, width)) * stream.std for rng in stream.rngs]
         noise = np.stack(draws)
-        if noise.nbytes <= NOISE_KEPT_BYTES:  # a Monte Carlo batch's draws are not kept
+        if noise.nbytes <= NOISE_KEPT_BYTES:  # a large batch's draws are not kept
             _NOISE.put((sensor,), (n, n_samples), noise)
     return noise
 
@@ -833,8 +833,9 @@ _COMPOSED = _Kept()
 _REF_TABLES = _Kept()
 #: :func:`_component_lengths`'s last answers, by the components' identity.
 _LENGTHS = _Kept()
-#: :func:`_noise`'s last draws, by the sensor's identity and the run's shape.
-_NOISE = _Kept()
+#: :func:`_noise`'s last draws, by the sensor's identity and the run's shape (at most 4 of
+#: at most ``NOISE_KEPT_BYTES`` each: 32 MB).
+_NOISE = _Kept(kept=4)
 
 
 def _composed(loop: Any, what: tuple[Any, ...], build: Any) -> Any:

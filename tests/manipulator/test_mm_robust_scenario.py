@@ -100,3 +100,54 @@ def test_compare_runs_the_laws_and_names_a_bad_law(tmp_path, capsys):
     assert all(np.isfinite(float(r["ee_max_error"])) for r in rows)
     assert (out / "sliding_mode").is_dir() and (out / "errors.png").stat().st_size > 0
     assert "ratio to nominal" in (out / "REPORT.md").read_text()
+
+
+MM_CIRCLE = SCENARIO.parent / "mm_circle.toml"
+
+
+def test_uncertainty_keeps_the_plants_payload_and_joint_friction(tmp_path):
+    # [uncertainty] shifts the regressor's parameters (links, wheel friction); what the
+    # regressor does not hold stays the plant's: its [payload] and its joints' friction.
+    text = MM_CIRCLE.read_text().replace(
+        "initial = [-0.3, 1.5]",
+        "initial = [-0.3, 1.5]\njoint_friction = [0.5, 0.25]\njoint_torque_limit = [20.0, 10.0]",
+    )
+    text += "\n[payload]\nmass = 2.0\nknown = false\n"
+    (tmp_path / "known.toml").write_text(text)
+    (tmp_path / "unc.toml").write_text(text + "\n[uncertainty]\nlink_scale = 1.0\n")
+    plain, unc = load_scenario(tmp_path / "known.toml"), load_scenario(tmp_path / "unc.toml")
+    assert unc.plant.payload is not None and unc.plant.payload.mass == plain.plant.payload.mass == 2.0
+    np.testing.assert_array_equal(unc.plant.joint_friction, [0.5, 0.25])
+    np.testing.assert_array_equal(unc.plant.joint_torque_limit, [20.0, 10.0])
+    assert unc.controller.model.payload is None  # the payload stays unknown to the controller
+    q, nu = np.array([0.0, 0.0, 0.3, -0.3, 1.5]), np.array([0.2, 0.1, 0.4, -0.3])
+    tau = np.array([1.0, -1.0, 30.0, -2.0])
+    np.testing.assert_allclose(  # the same plant: link_scale = 1 shifts nothing
+        unc.plant.applied_torque(0.0, q, nu, tau), plain.plant.applied_torque(0.0, q, nu, tau)
+    )
+
+
+DH_ARM = """
+[platform]
+mass = 12.0
+inertia = 3.5
+wheel_radius = 0.15
+half_track = 0.3
+[arm]
+type = "dh"
+dh = [[0.0, 1.5707963267948966, 0.3, 0.0], [0.4, 0.0, 0.0, 0.0]]
+masses = [1.5, 1.0]
+coms = [[0.0, -0.1, 0.0], [-0.2, 0.0, 0.0]]
+inertias = [[0.02, 0.03, 0.025], [0.01, 0.04, 0.04]]
+initial = [0.0, 0.6]
+[end_effector]
+type = "circle"
+center = [1.0, 0.0, 0.6]
+"""
+
+
+@pytest.mark.parametrize("table", ["uncertainty", "robust"])
+def test_uncertainty_and_robust_need_a_planar_arm(tmp_path, table):
+    (tmp_path / "dh.toml").write_text(DH_ARM + f"\n[{table}]\n")
+    with pytest.raises(ScenarioError, match=rf"\[{table}\] needs \[arm\] type = 'planar'"):
+        load_scenario(tmp_path / "dh.toml")

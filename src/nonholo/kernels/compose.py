@@ -214,7 +214,9 @@ def _robots(width: int, lines: list[str]) -> list[str]:
     The statements run in ``for j in range(width)``; a block of :func:`_per_row` rows in a
     loop over its rows becomes ``for a: for j:`` of its own, between the loops over the robots
     of the statements before and after it. The robots are independent (robot j touches column
-    j of the table only), so splitting the loop over them changes no result.
+    j of the table only), so splitting the loop over them changes no result, as long as no
+    local name carries a value across the split: a statement after a block must be a write to
+    the table (``W[...] = ...``), which is checked.
     """
     out: list[str] = []
     plain: list[str] = []
@@ -237,6 +239,8 @@ def _robots(width: int, lines: list[str]) -> list[str]:
         elif block is not None:
             block.append(stmt)
         else:
+            if out and not stmt.startswith("W["):
+                raise ValueError(f"after a block of rows, {stmt!r} must write the table W")
             plain.append(stmt)
     flush()
     return out
