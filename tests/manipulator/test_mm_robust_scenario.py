@@ -127,23 +127,7 @@ def test_uncertainty_keeps_the_plants_payload_and_joint_friction(tmp_path):
     )
 
 
-DH_ARM = """
-[platform]
-mass = 12.0
-inertia = 3.5
-wheel_radius = 0.15
-half_track = 0.3
-[arm]
-type = "dh"
-dh = [[0.0, 1.5707963267948966, 0.3, 0.0], [0.4, 0.0, 0.0, 0.0]]
-masses = [1.5, 1.0]
-coms = [[0.0, -0.1, 0.0], [-0.2, 0.0, 0.0]]
-inertias = [[0.02, 0.03, 0.025], [0.01, 0.04, 0.04]]
-initial = [0.0, 0.6]
-[end_effector]
-type = "circle"
-center = [1.0, 0.0, 0.6]
-"""
+DH_ARM = (Path(__file__).parent / "data" / "spatial_dh.toml").read_text()  # a spatial arm
 
 
 @pytest.mark.parametrize("table", ["uncertainty", "robust"])

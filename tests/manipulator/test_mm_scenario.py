@@ -252,29 +252,7 @@ def test_compare_runs_the_law_with_and_without_compensation(tmp_path: Path, caps
     assert not (tmp_path / "o").exists()
 
 
-SPATIAL_DH = """
-[platform]
-mass = 12.0
-inertia = 3.5
-wheel_radius = 0.15
-half_track = 0.3
-[arm]
-type = "dh"
-dh = [[0.0, 1.5707963267948966, 0.3, 0.0], [0.4, 0.0, 0.0, 0.0], [0.3, 0.0, 0.0, 0.0]]
-masses = [1.5, 1.0, 0.5]
-coms = [[0.0, -0.1, 0.0], [-0.2, 0.0, 0.0], [-0.15, 0.0, 0.0]]
-inertias = [[0.02, 0.03, 0.025], [0.01, 0.04, 0.04], [0.005, 0.01, 0.01]]
-mount = [0.2, 0.0, 0.25, 0.0, 0.0, 0.0]
-initial = [0.0, 0.6, -1.0]
-[end_effector]
-type = "figure_eight"
-center = [1.0, 0.0, 0.6]
-amplitude = 0.3
-period = 8.0
-[simulation]
-t_final = 0.2
-dt = 0.01
-"""
+SPATIAL_DH = (Path(__file__).parent / "data" / "spatial_dh.toml").read_text()
 
 # the same arm as URDF-style joints: joint i+1 sits at DH frame i (Tz(d) Tx(a) Rx(alpha))
 SPATIAL_JOINTS = """
