@@ -29,6 +29,10 @@ from nonholo.models.symbolic import (  # noqa: E402
     printed_equations,
 )
 
+# Every test here needs the derivation, which takes 6 s (physical) and 15 s (paper) of sympy in
+# each process: the file runs in the full suite (CI), not in the fast `-m "not slow"` subset.
+pytestmark = pytest.mark.slow
+
 MODELS = ("physical", "paper")
 SEED = 20240917
 N_PARAM_SETS = 4
