@@ -217,6 +217,32 @@ def test_exp_is_within_an_ulp_of_numpy_and_keeps_its_limits() -> None:
     assert math.isnan(mathlib.exp(math.nan))
 
 
+def test_tanh_is_within_three_ulp_of_numpy_and_keeps_its_limits() -> None:
+    # The compiled forms' own tanh (vectorisable, unlike libm's): the Taylor series below 0.4,
+    # 1 - 2 / (exp(2|x|) + 1) above, where the subtraction loses up to 3 ulp near 0.4 (derived
+    # bound: 2 / (e + 1) <= 0.62 there, so an ulp of it is at most 1.6 ulp of the result).
+    jit.ensure_compiled()
+    rng = np.random.default_rng(7)
+    x = np.concatenate(
+        [
+            rng.uniform(-25.0, 25.0, 4000),
+            rng.uniform(-1.0, 1.0, 4000),
+            np.geomspace(1e-300, 30.0, 600),
+            -np.geomspace(1e-300, 30.0, 600),
+            np.nextafter(0.4, [0.0, 1.0]),  # either side of the switch
+            np.arange(1, 59) * (math.log(2.0) / 2.0),  # where 2**k changes
+            np.nextafter(19.1, [0.0, 30.0]),  # either side of the saturated branch
+            [0.0, -0.0, 5e-324, -5e-324, 19.0, 19.1, -19.1, 1e300, -1e300],
+        ]
+    )
+    got = np.array([mathlib.tanh(v) for v in x])
+    want = np.tanh(x)
+    assert np.all(np.abs(got - want) <= 3 * np.spacing(np.abs(want)))
+    assert np.array_equal(np.signbit(got), np.signbit(want))  # -0.0 stays -0.0
+    assert mathlib.tanh(math.inf) == 1.0 and mathlib.tanh(-math.inf) == -1.0
+    assert math.isnan(mathlib.tanh(math.nan))
+
+
 @pytest.mark.parametrize("loop", ["dynamic", "kinematic"])
 def test_large_headings_match_numpy(loop: str) -> None:
     # One robot starts 2e6 rad round (past the two-part reduction's range, inside the

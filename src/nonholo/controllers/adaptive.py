@@ -151,7 +151,6 @@ References
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -167,6 +166,7 @@ from nonholo.controllers.base import (
 )
 from nonholo.kernels.builder import Builder, compiled_method, copy2
 from nonholo.kernels.jit import kernel
+from nonholo.kernels.mathlib import tanh
 from nonholo.models.params import PlatformParams
 from nonholo.models.platform import Platform
 from nonholo.references.base import RefSample
@@ -520,9 +520,10 @@ class AdaptiveBackstepping(TorqueController):
         emit_rate = rate(b, p.com_offset)
         bounds = self.bounds
         delta = self.margin * (bounds[:, 1] - bounds[:, 0])  # as project
+        rho, R, eps = p.wheel_radius, p.half_track, p.coulomb_width
         k = b.params(
-            self.k4, p.com_offset, p.wheel_radius, p.half_track, p.coulomb_width,
-            *self.adaptation_gains, *bounds[:, 0], *bounds[:, 1], *delta,
+            self.k4, p.com_offset, R, 1.0 / rho, 1.0 / R, 1.0 / (rho * eps), R / rho,
+            *self.adaptation_gains, *bounds[:, 0], *bounds[:, 1], *(1.0 / delta), 0.5 * rho,
         )  # fmt: skip
         physical = int(self.model.model == "physical")
         s = b.scratch(4)  # V_c, V_c_dot
@@ -537,18 +538,24 @@ class AdaptiveBackstepping(TorqueController):
 
 # ---------------------------------------------------------------------- compiled form
 # Rows packed by AdaptiveBackstepping.compile_output, relative to its first row: k4, the
-# geometry d, rho, R, eps; then the gains, lower bounds, upper bounds and layer widths, four
-# rows each in the order of PARAMETERS.
-_K_K4, _K_D, _K_RHO, _K_R, _K_EPS, _K_GAMMA, _K_LO, _K_HI, _K_DELTA = 0, 1, 2, 3, 4, 5, 9, 13, 17
+# geometry d, R, 1/rho, 1/R, 1/(rho eps), R/rho; then the gains, lower bounds, upper bounds and
+# reciprocal layer widths, four rows each in the order of PARAMETERS; rho/2. Reciprocals, as
+# Platform.pack's: a quotient in the robot loop costs about ten products (and differs by an ulp).
+_K_K4, _K_D, _K_R, _K_INV_RHO, _K_INV_R, _K_INV_RHO_EPS, _K_R_RHO = 0, 1, 2, 3, 4, 5, 6
+_K_GAMMA, _K_LO, _K_HI, _K_INV_DELTA, _K_HALF = 7, 11, 15, 19, 23
 
 
 @kernel
-def regressor_kernel(v, w, a1, a2, d, rho, R, eps, physical):
-    """:func:`regressor_entries` of one robot: ``(y11, y12, y13, y14, y21, y22, y23, y24)``."""
-    kv, kw = 2 * v / (rho * rho), 2 * (R * R) * w / (rho * rho)  # Eq. (8)
-    s1 = math.tanh((v + R * w) / (rho * eps))
-    s2 = math.tanh((v - R * w) / (rho * eps))
-    cv, cw = (s1 + s2) / rho, R * (s1 - s2) / rho
+def regressor_kernel(v, w, a1, a2, d, inv_rho, R, inv_rho_eps, R_rho, physical):
+    """:func:`regressor_entries` of one robot: ``(y11, y12, y13, y14, y21, y22, y23, y24)``.
+
+    Takes the reciprocals ``1/rho``, ``1/(rho eps)`` and ``R/rho`` (the packed rows).
+    """
+    i2 = inv_rho * inv_rho
+    kv, kw = 2 * v * i2, 2 * (R * R) * w * i2  # Eq. (8)
+    s1 = tanh((v + R * w) * inv_rho_eps)
+    s2 = tanh((v - R * w) * inv_rho_eps)
+    cv, cw = (s1 + s2) * inv_rho, (s1 - s2) * R_rho
     if physical:
         return a1 - d * (w * w), 0.0, kv, cv, (d * d) * a2 + d * v * w, a2, kw, cw
     return a1, 0.0, kv, cv, -(d * d) * a2, a2, kw, cw
@@ -557,9 +564,9 @@ def regressor_kernel(v, w, a1, a2, d, rho, R, eps, physical):
 @kernel
 def _project(W, j, theta, rate, k, i):
     """``AdaptiveBackstepping.project`` of component i of robot j's update ``rate``."""
-    delta = W[k + _K_DELTA + i, j]
-    over = (theta - W[k + _K_HI + i, j]) / delta
-    under = (W[k + _K_LO + i, j] - theta) / delta
+    inv_delta = W[k + _K_INV_DELTA + i, j]
+    over = (theta - W[k + _K_HI + i, j]) * inv_delta
+    under = (W[k + _K_LO + i, j] - theta) * inv_delta
     # c clipped at 2 (not Krstic's 1): outside the invariant box, pull back
     if (over > 0) & (rate > 0):
         c = 1 - over
@@ -575,19 +582,20 @@ def _project(W, j, theta, rate, k, i):
 @kernel
 def _adaptive_output(W, j, V, z, s, k, physical, out):
     """``AdaptiveBackstepping.output`` of robot j given ``V_c, V_c_dot`` at ``s``: tau, z_dot."""
-    k4, rho, R = W[k + _K_K4, j], W[k + _K_RHO, j], W[k + _K_R, j]
+    k4, R, inv_R = W[k + _K_K4, j], W[k + _K_R, j], W[k + _K_INV_R, j]
     v, w = W[V, j], W[V + 1, j]
     e1, e2 = W[s, j] - v, W[s + 1, j] - w
     a1, a2 = W[s + 2, j] + k4 * e1, W[s + 3, j] + k4 * e2
+    inv_rho, inv_rho_eps, R_rho = W[k + _K_INV_RHO, j], W[k + _K_INV_RHO_EPS, j], W[k + _K_R_RHO, j]
     y11, _, y13, y14, y21, y22, y23, y24 = regressor_kernel(
-        v, w, a1, a2, W[k + _K_D, j], rho, R, W[k + _K_EPS, j], physical
+        v, w, a1, a2, W[k + _K_D, j], inv_rho, R, inv_rho_eps, R_rho, physical
     )
     m_hat, i_hat, f_hat, c_hat = W[z, j], W[z + 1, j], W[z + 2, j], W[z + 3, j]
     u1 = y11 * m_hat + y13 * f_hat + y14 * c_hat  # Y theta_hat = Bbar tau
     u2 = y21 * m_hat + y22 * i_hat + y23 * f_hat + y24 * c_hat
-    half = 0.5 * rho  # Bbar^-1 = (rho/2) [[1, 1/R], [1, -1/R]]
-    W[out, j] = half * (u1 + u2 / R)
-    W[out + 1, j] = half * (u1 - u2 / R)
+    half = W[k + _K_HALF, j]  # Bbar^-1 = (rho/2) [[1, 1/R], [1, -1/R]]
+    W[out, j] = half * (u1 + u2 * inv_R)
+    W[out + 1, j] = half * (u1 - u2 * inv_R)
     g = k + _K_GAMMA  # Gamma Y^T V_tilde, projected
     W[out + 4, j] = _project(W, j, m_hat, W[g, j] * (y11 * e1 + y21 * e2), k, 0)
     W[out + 5, j] = _project(W, j, i_hat, W[g + 1, j] * (y22 * e2), k, 1)

@@ -268,7 +268,7 @@ def _command_rate(W, j, q, V, ref, p, out):
     v, w = W[V, j], W[V + 1, j]
     y_dot1 = v * c + bb * w * -s  # T(th) V, the measured motion
     y_dot2 = v * s + bb * w * c
-    a1, a2 = vd_r - bb * w_r**2, v_r * w_r + bb * wd_r
+    a1, a2 = vd_r - bb * (w_r * w_r), v_r * w_r + bb * wd_r
     r_dot1 = (a1 * c_r + a2 * -s_r) + k * (y_r_dot1 - y_dot1)
     r_dot2 = (a1 * s_r + a2 * c_r) + k * (y_r_dot2 - y_dot2)
     # d/dt T^-1 = w dT^-1/dth, dT^-1/dth = [[-s, c], [-c/b, -s/b]]

@@ -128,9 +128,9 @@ from nonholo.kernels.jit import kernel
 from nonholo.kernels.mathlib import exp
 from nonholo.models.platform import (
     _P_HALF,
+    _P_INV_R,
     _P_M11,
     _P_M22,
-    _P_R,
     Platform,
     _bias_coulomb,
     _bias_viscous,
@@ -478,9 +478,9 @@ def _neural_torque(W, j, V, s, p, coulomb, k, acc, out):
     k4 = W[k + _N_K4, j]
     u1 = W[p + _P_M11, j] * (vd1 + k4 * e1) + b1 + W[acc + _A_F1, j] + kr * e1
     u2 = W[p + _P_M22, j] * (vd2 + k4 * e2) + b2 + W[acc + _A_F2, j] + kr * e2
-    half, R = W[p + _P_HALF, j], W[p + _P_R, j]  # Bbar^-1 = (rho/2) [[1, 1/R], [1, -1/R]]
-    W[out, j] = half * (u1 + u2 / R)
-    W[out + 1, j] = half * (u1 - u2 / R)
+    half, inv_R = W[p + _P_HALF, j], W[p + _P_INV_R, j]  # Bbar^-1 = (rho/2) [[1, 1/R], [1, -1/R]]
+    W[out, j] = half * (u1 + u2 * inv_R)
+    W[out + 1, j] = half * (u1 - u2 * inv_R)
 
 
 @kernel

@@ -355,9 +355,10 @@ def _sinc_kernel(x):
 def _sinc_rate_kernel(x):
     """``_sinc_rate`` of one value."""
     if abs(x) < 1e-2:
-        return -x / 3 + x**3 / 30 - x**5 / 840
+        x2 = x * x  # products, not **: numba's power is a loop that keeps a loop scalar
+        return x * (-1.0 / 3.0 + x2 * (1.0 / 30.0 - x2 / 840.0))
     c, s = sincos(x)
-    return (x * c - s) / x**2
+    return (x * c - s) / (x * x)
 
 
 @kernel

@@ -267,7 +267,7 @@ def _pp_command(W, j, t, q, ref, p, g, out):
     """``PurePursuit.command`` of robot j."""
     _, _, _, _, x_l, y_l, e1, _ = _pp_geometry(W, j, t, q, ref, p, g)
     v_c = W[ref + 5, j] + W[p + 2, j] * e1
-    kappa = 2.0 * y_l / (x_l**2 + y_l**2)  # the arc through the goal (Coulter 1992)
+    kappa = 2.0 * y_l / (x_l * x_l + y_l * y_l)  # the arc through the goal (Coulter 1992)
     W[out, j], W[out + 1, j] = v_c, kappa * v_c
 
 
@@ -279,10 +279,10 @@ def _pp_command_rate(W, j, t, q, V, ref, p, g, out):
     rdx, rdy = gdx - v * c, gdy - v * s  # the axle midpoint moves along its heading
     x_l_dot = w * y_l + (c * rdx + s * rdy)
     y_l_dot = -w * x_l + (-s * rdx + c * rdy)
-    l2 = x_l**2 + y_l**2
+    l2 = x_l * x_l + y_l * y_l
     l2_dot = 2.0 * (x_l * x_l_dot + y_l * y_l_dot)
     kappa = 2.0 * y_l / l2
-    kappa_dot = 2.0 * y_l_dot / l2 - 2.0 * y_l * l2_dot / l2**2
+    kappa_dot = 2.0 * y_l_dot / l2 - 2.0 * y_l * l2_dot / (l2 * l2)
     c3, _ = sincos(W[ref + 2, j] - W[q + 2, j])
     e1_dot = w * e2 + W[ref + 5, j] * c3 - v  # Eq. (13), row 1
     k = W[p + 2, j]

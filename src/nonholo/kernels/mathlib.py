@@ -1,4 +1,4 @@
-"""Shared mathematics of the compiled forms: a vectorisable sine and cosine, and exp.
+"""Shared mathematics of the compiled forms: a vectorisable sine and cosine, exp and tanh.
 
 Components call :func:`sincos` instead of ``math.cos``/``math.sin`` in their compiled forms:
 LLVM cannot vectorise a loop over robots that calls libm (numba has vector versions only with
@@ -6,7 +6,8 @@ Intel's SVML, which the llvmlite wheels are not built for), and this polynomial 
 function of its argument. It agrees with libm within 1.2e-16 for |a| < :data:`SINCOS_MAX`
 (8e8 rad), so a compiled form and its numpy form (which uses libm through numpy) agree to
 ~1e-15 relative, not bit for bit. :func:`exp` is fdlibm's exponential (within 1 ulp of numpy's
-for every normal result), for the same reason.
+for every normal result), and :func:`tanh` a branch-free hyperbolic tangent within 3 ulp of
+numpy's, for the same reason.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 
 from nonholo.kernels.jit import kernel
 
-__all__ = ["SINCOS_MAX", "exp", "sincos"]
+__all__ = ["SINCOS_MAX", "exp", "sincos", "tanh"]
 
 # Sun's fdlibm (FreeBSD k_sin.c, k_cos.c, e_rem_pio2.c): a Cody-Waite reduction by pi/2 and
 # the minimax polynomials on [-pi/4, pi/4], with the reduced argument's low word dropped. A
@@ -101,4 +102,64 @@ def exp(x):
     y = y * _POW2[k1 + 550] * _POW2[k - k1 + 550]
     y = y if x < _EXP_OVER else np.inf
     y = y if x > _EXP_UNDER else 0.0
+    return y if x == x else x
+
+
+# tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1)) for |x| >= _TANH_SMALL, and its Taylor series
+# to x**31 below (the next term is < 2e-19 of the sum at 0.4). exp(2|x|) with 2|x| < 38.2, so
+# 2**k (0 <= k <= 56) is a product of six selected powers of two, exact, and exp(r) on
+# |r| <= ln2 / 2 its Taylor polynomial to r**13 (the rest < 4e-18): no table and no
+# division but the last, so a loop over robots that calls it vectorises (libm's tanh does not,
+# and its fast path for large |x| is what a saturated Coulomb smoothing mostly takes).
+_TANH_SMALL = 0.4
+_TANH_ONE = 19.1  # tanh(x) rounds to 1 from x = 19.06 on
+_E2, _E3, _E4, _E5 = 1.0 / 2.0, 1.0 / 6.0, 1.0 / 24.0, 1.0 / 120.0
+_E6, _E7, _E8, _E9 = 1.0 / 720.0, 1.0 / 5040.0, 1.0 / 40320.0, 1.0 / 362880.0
+_E10, _E11, _E12, _E13 = 1.0 / 3628800.0, 1.0 / 39916800.0, 1.0 / 479001600.0, 1.0 / 6227020800.0
+# the series' coefficients of x**3, x**5, ..., x**31: 2**2n (2**2n - 1) B_2n / (2n)!
+_U0, _U1, _U2 = -0.3333333333333333, 0.13333333333333333, -0.05396825396825397
+_U3, _U4, _U5 = 0.021869488536155203, -0.008863235529902197, 0.003592128036572481
+_U6 = -0.0014558343870513183
+_U7, _U8, _U9 = 0.000590027440945586, -0.00023912911424355248, 9.691537956929451e-05
+_U10, _U11, _U12 = -3.927832388331683e-05, 1.5918905069328964e-05, -6.451689215655431e-06
+_U13, _U14 = 2.6147711512907546e-06, -1.0597268320104654e-06
+
+
+@kernel
+def tanh(x):
+    """``tanh(x)`` within 3 ulp of numpy's; +-0, +-1 at +-inf and nan as numpy's.
+
+    A plain function of its argument (no libm call, no table), so that loops over robots
+    that call it vectorise (both branches computed, one selected). One robot's loop takes
+    the branch: a saturated argument (``|x| >= 19.1``, the Coulomb smoothing's usual case)
+    costs a comparison, as in libm.
+    """
+    a = abs(x)
+    y = 1.0  # and nan for a nan, returned below
+    if a < _TANH_ONE:
+        x2 = 2.0 * a
+        kf = np.rint(x2 * _INV_LN2)  # 0 <= k <= 56
+        r = (x2 - kf * _LN2_HI) - kf * _LN2_LO
+        r2 = r * r
+        r4 = r2 * r2
+        q0 = (1.0 + r) + (_E2 + _E3 * r) * r2
+        q1 = (_E4 + _E5 * r) + (_E6 + _E7 * r) * r2
+        q2 = (_E8 + _E9 * r) + (_E10 + _E11 * r) * r2
+        q3 = _E12 + _E13 * r
+        e = (q0 + q1 * r4) + (q2 + q3 * r4) * (r4 * r4)
+        k = np.int64(kf)
+        e = e * (2.0 if k & 1 else 1.0) * (4.0 if k & 2 else 1.0) * (16.0 if k & 4 else 1.0)
+        e = e * (256.0 if k & 8 else 1.0) * (65536.0 if k & 16 else 1.0)
+        e = e * (4294967296.0 if k & 32 else 1.0)
+        big = 1.0 - 2.0 / (e + 1.0)
+        z = a * a
+        z2 = z * z
+        z4 = z2 * z2
+        w0 = (_U0 + _U1 * z) + (_U2 + _U3 * z) * z2
+        w1 = (_U4 + _U5 * z) + (_U6 + _U7 * z) * z2
+        w2 = (_U8 + _U9 * z) + (_U10 + _U11 * z) * z2
+        w3 = (_U12 + _U13 * z) + _U14 * z2
+        small = a + a * z * ((w0 + w1 * z4) + (w2 + w3 * z4) * (z4 * z4))
+        y = small if a < _TANH_SMALL else big
+    y = math.copysign(y, x)
     return y if x == x else x

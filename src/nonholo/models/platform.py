@@ -51,7 +51,6 @@ References
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
@@ -61,7 +60,7 @@ import numpy as np
 from nonholo._validation import show
 from nonholo.kernels.builder import Builder, NotCompilable
 from nonholo.kernels.jit import kernel
-from nonholo.kernels.mathlib import sincos
+from nonholo.kernels.mathlib import sincos, tanh
 from nonholo.models._arrays import matrix, vector
 from nonholo.models.params import PlatformParams
 
@@ -461,6 +460,7 @@ class Platform:
         return b.params(
             p.com_offset, 1.0 / rho, R / rho, 1.0 / m11, 1.0 / m22, kf, kf * R**2, md,
             m11, m22, 0.5 * rho, 1.0 / R, p.coulomb, p.coulomb_width, rho, R,
+            1.0 / (rho * p.coulomb_width),
         )  # fmt: skip
 
     def compile_rate(self, b: Builder) -> Callable[[str, int, int, int], None]:
@@ -528,6 +528,7 @@ def _kinematics(th: np.ndarray, v: np.ndarray, w: np.ndarray, d: float | np.ndar
 # times cheaper than a quotient in the robot loop and differs by at most an ulp.
 _P_D, _P_INV_RHO, _P_R_RHO, _P_INV_M11, _P_INV_M22, _P_KF, _P_KR2, _P_MD = range(8)
 _P_M11, _P_M22, _P_HALF, _P_INV_R, _P_C, _P_WC, _P_RHO, _P_R = range(8, 16)
+_P_INV_RHO_WC = 16
 
 
 @kernel
@@ -548,11 +549,11 @@ def _bias_viscous(W, j, V, p):
 def _bias_coulomb(W, j, V, p):
     """``_bias`` with the smoothed Coulomb wheel friction of ``_friction_terms``."""
     v, w, md = W[V, j], W[V + 1, j], W[p + _P_MD, j]
-    rho, R, c, wc = W[p + _P_RHO, j], W[p + _P_R, j], W[p + _P_C, j], W[p + _P_WC, j]
-    c1 = c * math.tanh(((v + R * w) / rho) / wc)
-    c2 = c * math.tanh(((v - R * w) / rho) / wc)
-    b1 = W[p + _P_KF, j] * v + (c1 + c2) / rho
-    b2 = W[p + _P_KR2, j] * w + R * (c1 - c2) / rho
+    R, c, k = W[p + _P_R, j], W[p + _P_C, j], W[p + _P_INV_RHO_WC, j]
+    c1 = c * tanh((v + R * w) * k)  # products with reciprocals: a quotient costs ten of them
+    c2 = c * tanh((v - R * w) * k)
+    b1 = W[p + _P_KF, j] * v + (c1 + c2) * W[p + _P_INV_RHO, j]
+    b2 = W[p + _P_KR2, j] * w + (c1 - c2) * W[p + _P_R_RHO, j]
     return b1 - md * w * w, b2 + md * v * w
 
 

@@ -88,11 +88,11 @@ def flat_output_velocity(
 @kernel
 def flat_output_velocity_kernel(xd, yd, xdd, ydd, xddd, yddd):
     """:func:`flat_output_velocity` of one time: ``(v, w, v_dot, w_dot)``, by the same formulas."""
-    v2 = xd**2 + yd**2
+    v2 = xd * xd + yd * yd  # products, not **: numba's power is a loop
     cross = xd * ydd - yd * xdd
     dot = xd * xdd + yd * ydd
     v = math.sqrt(v2)
-    return v, cross / v2, dot / v, (xd * yddd - yd * xddd) / v2 - 2 * cross * dot / v2**2
+    return v, cross / v2, dot / v, (xd * yddd - yd * xddd) / v2 - 2 * cross * dot / (v2 * v2)
 
 
 @kernel

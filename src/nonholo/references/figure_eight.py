@@ -102,8 +102,10 @@ def _figure_eight_kernel(W, j, t, p, out):
     c1, s1 = sincos(Om * t)
     c2, s2 = sincos(2 * Om * t)
     xd, yd = a * Om * c1, a * Om * c2
+    Om2 = Om * Om  # products, not **: numba's power is a loop
+    Om3 = Om2 * Om
     v, w, v_dot, w_dot = flat_output_velocity_kernel(  # Eq. (11)
-        xd, yd, -a * Om**2 * s1, -2 * a * Om**2 * s2, -a * Om**3 * c1, -4 * a * Om**3 * c2
+        xd, yd, -a * Om2 * s1, -2 * a * Om2 * s2, -a * Om3 * c1, -4 * a * Om3 * c2
     )
     th = (math.atan2(yd, xd) + 1.5 * np.pi) % (2 * np.pi) - 1.5 * np.pi  # the branch cut
     write_block(W, j, out, cx + a * s1, cy + 0.5 * a * s2, th, d, v, w, v_dot, w_dot)

@@ -949,6 +949,12 @@ def path_reference(
 
 # ---------------------------------------------------------------------- compiled forms
 @kernel
+def _sq(x):
+    """``x * x``: numba compiles ``x ** 2`` as a loop, which keeps a loop that calls it scalar."""
+    return x * x
+
+
+@kernel
 def _frenet_at(W, j, pose, out, px, py, hp, kappa, kappa_s, s):
     """:meth:`Path.frenet` from the closest point: ``s, y, theta_e, kappa, kappa_s`` to out."""
     c, sn = sincos(hp)
@@ -1007,7 +1013,7 @@ def _circle_evaluate(W, j, s_row, p, out):
 def _spline_speed(t, breaks, coef):
     """``SplinePath._speed``: ``v_r`` of the spline at t."""
     _, _, xd, yd, _, _, _, _ = _spline_derivatives(t, breaks, coef)
-    return math.sqrt(xd**2 + yd**2)
+    return math.sqrt(xd * xd + yd * yd)
 
 
 @kernel
@@ -1062,9 +1068,9 @@ def _spline_scan(Px, Py, t_tab, px, py, T, breaks, coef):
     i0 = i1 = i2 = -1
     d0 = d1 = d2 = np.inf
     prev = np.inf
-    cur = (Px - px[0]) ** 2 + (Py - py[0]) ** 2
+    cur = _sq(Px - px[0]) + _sq(Py - py[0])
     for k in range(G):
-        nxt = (Px - px[k + 1]) ** 2 + (Py - py[k + 1]) ** 2 if k + 1 < G else np.inf
+        nxt = _sq(Px - px[k + 1]) + _sq(Py - py[k + 1]) if k + 1 < G else np.inf
         if (cur <= prev) & (cur <= nxt) & (cur < d2):
             if cur < d0:
                 i2, d2, i1, d1, i0, d0 = i1, d1, i0, d0, k, cur
@@ -1082,7 +1088,7 @@ def _spline_scan(Px, Py, t_tab, px, py, T, breaks, coef):
             Px, Py, t_tab[i], t_tab[max(i - 1, 0)], t_tab[min(i + 1, G - 1)], T, breaks, coef
         )
         x, y, _, _, _, _, _, _ = _spline_derivatives(t_v, breaks, coef)
-        d = (x - Px) ** 2 + (y - Py) ** 2
+        d = _sq(x - Px) + _sq(y - Py)
         if d < d_best:
             t_best, d_best = t_v, d
     return t_best, d_best
@@ -1100,7 +1106,7 @@ def _spline_certified(Px, Py, d_loc, lo, hi, px, py, half, discs):
     r = math.sqrt(d_loc)
     for b in range(discs.shape[0] // 3):
         reach = r + discs[3 * b + 2]  # compared squared: no square root per disc
-        if (Px - discs[3 * b]) ** 2 + (Py - discs[3 * b + 1]) ** 2 > reach * reach:
+        if _sq(Px - discs[3 * b]) + _sq(Py - discs[3 * b + 1]) > reach * reach:
             continue
         first = b * _CERT_NODES
         last = min(first + _CERT_NODES, px.shape[0] - 1)
@@ -1109,8 +1115,8 @@ def _spline_certified(Px, Py, d_loc, lo, hi, px, py, half, discs):
                 continue
             reach = r + half[i] * (1.0 + 1e-9) + 1e-12
             reach *= reach
-            near = min((Px - px[i]) ** 2 + (Py - py[i]) ** 2,
-                       (Px - px[i + 1]) ** 2 + (Py - py[i + 1]) ** 2)  # fmt: skip
+            near = min(_sq(Px - px[i]) + _sq(Py - py[i]),
+                       _sq(Px - px[i + 1]) + _sq(Py - py[i + 1]))  # fmt: skip
             if not (near > reach):
                 return False
     return True
@@ -1144,7 +1150,7 @@ def _spline_frenet(
         span = t_hi - t_lo
         if (t_v > t_lo + 1e-9 * span) & (t_v < t_hi - 1e-9 * span):
             x, y, _, _, _, _, _, _ = _spline_derivatives(t_v, breaks, coef)
-            d = (x - Px) ** 2 + (y - Py) ** 2
+            d = _sq(x - Px) + _sq(y - Py)
             if _spline_certified(Px, Py, d, lo, hi, px, py, half, discs):
                 t_best, d_best, scan = t_v, d, False
     if scan:
@@ -1155,9 +1161,9 @@ def _spline_frenet(
     p0x, p0y, pLx, pLy = ends[2], ends[3], ends[4], ends[5]
     T0x, T0y, TLx, TLy = ends[6], ends[7], ends[8], ends[9]
     s0 = min((Px - p0x) * T0x + (Py - p0y) * T0y, 0.0)
-    dist0 = (p0x + s0 * T0x - Px) ** 2 + (p0y + s0 * T0y - Py) ** 2
+    dist0 = _sq(p0x + s0 * T0x - Px) + _sq(p0y + s0 * T0y - Py)
     sL = max((Px - pLx) * TLx + (Py - pLy) * TLy, 0.0)
-    distL = (pLx + sL * TLx - Px) ** 2 + (pLy + sL * TLy - Py) ** 2
+    distL = _sq(pLx + sL * TLx - Px) + _sq(pLy + sL * TLy - Py)
     s_out, t_out = (s0, np.nan) if dist0 < d_best else (s_best, t_best)
     d_best = min(dist0, d_best)
     if distL < d_best:
@@ -1177,7 +1183,7 @@ def _spline_at(s, t, breaks, coef, hgrid, hval, ends):
     T, L = ends[0], ends[1]
     x, y, th, v, w, v_dot, w_dot = _spline_sample(min(max(t, 0.0), T), breaks, coef, hgrid, hval)
     kappa = w / v
-    kappa_s = (w_dot * v - w * v_dot) / v**3
+    kappa_s = (w_dot * v - w * v_dot) / (v * v * v)
     if s < 0:
         x, y, th, kappa, kappa_s = ends[2] + s * ends[6], ends[3] + s * ends[7], ends[10], 0.0, 0.0
     elif s > L:
@@ -1224,4 +1230,4 @@ def _path_reference_block(W, j, g, p, out):
     """``PathReference.sample`` from the path's geometry at row g (rows of p: speed, d)."""
     u, d = W[p, j], W[p + 1, j]
     kappa, kappa_s = W[g + 3, j], W[g + 4, j]
-    write_block(W, j, out, W[g, j], W[g + 1, j], W[g + 2, j], d, u, u * kappa, 0.0, u**2 * kappa_s)
+    write_block(W, j, out, W[g, j], W[g + 1, j], W[g + 2, j], d, u, u * kappa, 0.0, u * u * kappa_s)
