@@ -217,6 +217,92 @@ def test_exp_is_within_an_ulp_of_numpy_and_keeps_its_limits() -> None:
     assert math.isnan(mathlib.exp(math.nan))
 
 
+def _ulps(got: np.ndarray, want: np.ndarray) -> np.ndarray:
+    """|got - want| in spacings of the larger magnitude; 0 where equal (nan with nan too)."""
+    same = (got == want) | (np.isnan(got) & np.isnan(want))
+    with np.errstate(invalid="ignore"):
+        gap = np.abs(got - want) / np.spacing(np.maximum(np.abs(got), np.abs(want)))
+    return np.where(same, 0.0, gap)
+
+
+# signs, zeros, infinities, nan, tiny and huge values and fdlibm atan's reduction breakpoints
+_EDGES = np.array(
+    [0.0, -0.0, 1.0, -1.0, np.inf, -np.inf, np.nan, 5e-324, -1e-300, 1e-160, 1e300, -1e300]
+    + [c * f for c in (0.4375, 0.6875, 1.1875, 2.4375) for f in (1.0, 1 - 2**-52, 1 + 2**-52)]
+    + [2.0**-29, 2.0**66, -(2.0**66)]
+)
+
+
+def test_atan2_is_within_an_ulp_of_numpy_with_its_special_cases() -> None:
+    # The posture laws' polar angle (vectorisable, unlike libm's): fdlibm's polynomials with
+    # selects. Within an ulp everywhere, and numpy's (C99's) value at every signed zero, inf
+    # and nan, signs of zero included.
+    jit.ensure_compiled()
+    rng = np.random.default_rng(12)
+    n = 4000
+    y0, x0 = np.meshgrid(_EDGES, _EDGES)
+    y = np.concatenate([rng.normal(size=n) * 10.0 ** rng.uniform(-9, 9, n), y0.ravel()])
+    x = np.concatenate([rng.normal(size=n) * 10.0 ** rng.uniform(-9, 9, n), x0.ravel()])
+    t = np.linspace(-3.0, 3.0, 3001)  # atan itself, densely across its five ranges
+    y, x = np.concatenate([y, t]), np.concatenate([x, np.ones_like(t)])
+    got = np.array([mathlib.atan2(a, b) for a, b in zip(y, x, strict=True)])
+    want = np.arctan2(y, x)
+    assert np.all(_ulps(got, want) <= 1.0)
+    assert np.array_equal(np.isnan(got), np.isnan(want))
+    assert np.array_equal(np.signbit(got), np.signbit(want))
+    assert (
+        mathlib.atan2(-0.0, -1.0) == -math.pi
+        and mathlib.atan2(math.inf, -math.inf) == 0.75 * math.pi
+    )
+
+
+def test_hypot_is_within_an_ulp_of_numpy_in_its_range() -> None:
+    jit.ensure_compiled()
+    rng = np.random.default_rng(13)
+    n = 4000
+    y0, x0 = np.meshgrid(_EDGES, _EDGES)
+    y = np.concatenate([rng.normal(size=n) * 10.0 ** rng.uniform(-150, 150, n), y0.ravel()])
+    x = np.concatenate([rng.normal(size=n) * 10.0 ** rng.uniform(-150, 150, n), x0.ravel()])
+    got = np.array([mathlib.hypot(a, b) for a, b in zip(x, y, strict=True)])
+    want = np.hypot(x, y)
+    big = np.maximum(np.abs(x), np.abs(y))
+    inside = (big >= mathlib.HYPOT_MIN) & (big <= mathlib.HYPOT_MAX)
+    assert inside.sum() > n  # the random set, and the finite edges inside the range
+    assert np.all(_ulps(got, want)[inside] <= 1.0)
+    # an infinite side wins over a nan, as in C; otherwise a nan gives nan
+    infinite = np.isinf(x) | np.isinf(y)
+    assert np.all(got[infinite] == np.inf)
+    assert np.array_equal(np.isnan(got), np.isnan(want))
+
+
+def test_wrap_pi_is_numpys_wrap_within_its_range() -> None:
+    # tracking.wrap_angle (pi - mod(pi - a, 2 pi)) without libm's fmod: the same bits for
+    # |a| <= pi (the polar angle), within 2 ulp of 2 pi up to WRAP_MAX, nan beyond.
+    from nonholo.tracking import wrap_angle
+
+    jit.ensure_compiled()
+    rng = np.random.default_rng(14)
+    turns = np.arange(-40, 41) * math.pi
+    a = np.concatenate(
+        [
+            rng.uniform(-4 * math.pi, 4 * math.pi, 4000),
+            rng.uniform(-1.0, 1.0, 2000) * 10.0 ** rng.uniform(-20.0, 8.6, 2000),
+            turns,
+            np.nextafter(turns, np.inf),
+            np.nextafter(turns, -np.inf),
+            [0.0, -0.0, 5e-324, mathlib.WRAP_MAX, -mathlib.WRAP_MAX],
+        ]
+    )
+    got = np.array([mathlib.wrap_pi(v) for v in a])
+    want = wrap_angle(a)
+    small = np.abs(a) <= math.pi
+    assert np.array_equal(got[small], want[small])
+    assert np.all(np.abs(got - want) <= 2 * np.spacing(2 * math.pi))
+    assert np.all((got >= -math.pi) & (got <= math.pi))
+    for v in (math.nan, math.inf, -math.inf, 1.01 * mathlib.WRAP_MAX, -1e300):
+        assert math.isnan(mathlib.wrap_pi(v))
+
+
 @pytest.mark.parametrize("loop", ["dynamic", "kinematic"])
 def test_large_headings_match_numpy(loop: str) -> None:
     # One robot starts 2e6 rad round (past the two-part reduction's range, inside the

@@ -72,7 +72,6 @@ References
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -82,14 +81,13 @@ from nonholo._validation import set_positive_params
 from nonholo.controllers.base import KinematicController
 from nonholo.kernels.builder import Builder, law_emitters
 from nonholo.kernels.jit import kernel
-from nonholo.kernels.mathlib import sincos
+from nonholo.kernels.mathlib import atan2, hypot, sincos, wrap_pi
 from nonholo.references.base import RefSample
 from nonholo.tracking import (
     error_rate,
     error_rate_kernel,
     position_error_kernel,
     wrap_angle,
-    wrap_angle_kernel,
 )
 
 __all__ = ["PolarPosture", "polar_coordinates"]
@@ -282,15 +280,18 @@ class PolarPosture(KinematicController):
 
 # ---------------------------------------------------------------------- compiled form
 # Rows of PolarPosture.pack: gamma, k, h, shift = -com_offset.
+# mathlib's atan2, hypot and wrap_pi, not libm's atan2, hypot and fmod (a floored %): no call,
+# so the loop over a chunk's robots vectorises. Its hypot has no rescaling: distances in
+# (1.5e-154, 9.4e153) m, far beyond any pose.
 @kernel
 def _polar(W, j, q, ref, p):
     """Errors and polar coordinates of robot j: ``(e1, e2, cos e3, sin e3, rho, alpha, theta,
     cos alpha, sin alpha, sinc alpha)``, (P1)."""
     e1, e2, _, _, c3, s3 = position_error_kernel(W, j, q, ref, W[p + 3, j])
-    e3 = wrap_angle_kernel(W[ref + 2, j] - W[q + 2, j])  # Eq. (12)
-    rho = math.hypot(e1, e2)  # (P1)
-    alpha = wrap_angle_kernel(math.atan2(e2, e1))  # (P1)
-    theta = wrap_angle_kernel(alpha - e3)  # (P1)
+    e3 = wrap_pi(W[ref + 2, j] - W[q + 2, j])  # Eq. (12)
+    rho = hypot(e1, e2)  # (P1)
+    alpha = wrap_pi(atan2(e2, e1))  # (P1)
+    theta = wrap_pi(alpha - e3)  # (P1)
     c, s = sincos(alpha)
     sc = s / alpha if alpha != 0.0 else 1.0
     return e1, e2, c3, s3, rho, alpha, theta, c, s, sc
@@ -317,10 +318,9 @@ def _command_rate(W, j, q, V, ref, p, out):
     r = 1.0 if at_goal else rho
     alpha_dot = 0.0 if at_goal else (e1 * e2d - e2 * e1d) / r**2
     theta_dot = 0.0 if at_goal else alpha_dot - e3d
-    if abs(alpha) < _SERIES_BELOW:  # _sinc_rate
-        sinc_rate = alpha * (-1.0 / 3.0 + alpha**2 * (1.0 / 30.0 - alpha**2 / 840.0))
-    else:
-        sinc_rate = (alpha * c - s) / alpha**2
+    # _sinc_rate, as a select (both sides computed; the closed form's nan at 0 is not taken)
+    series = alpha * (-1.0 / 3.0 + alpha**2 * (1.0 / 30.0 - alpha**2 / 840.0))
+    sinc_rate = series if abs(alpha) < _SERIES_BELOW else (alpha * c - s) / alpha**2
     c2, _ = sincos(2 * alpha)
     W[out, j] = g * e1  # (P3)
     w_c = k * alpha + g * c * (s + h * theta * sc)  # (P3)

@@ -90,13 +90,12 @@ from nonholo._validation import set_positive_params
 from nonholo.controllers.base import KinematicController
 from nonholo.kernels.builder import Builder, law_emitters
 from nonholo.kernels.jit import kernel
-from nonholo.kernels.mathlib import sincos
+from nonholo.kernels.mathlib import sincos, wrap_pi
 from nonholo.references.base import RefSample
 from nonholo.tracking import (
     error_rate,
     error_rate_kernel,
     position_error_kernel,
-    wrap_angle_kernel,
 )
 
 __all__ = ["SamsonTimeVarying"]
@@ -222,7 +221,7 @@ class SamsonTimeVarying(KinematicController):
 def _command(W, j, q, ref, p, out, t):
     """``command`` of robot j at time t, (S1)."""
     e1, e2, _, _, _, _ = position_error_kernel(W, j, q, ref, W[p + 4, j])
-    e3 = wrap_angle_kernel(W[ref + 2, j] - W[q + 2, j])  # Eq. (12)
+    e3 = wrap_pi(W[ref + 2, j] - W[q + 2, j])  # Eq. (12)
     _, s = sincos(W[p + 3, j] * t)
     W[out, j] = W[p, j] * e1  # (S1)
     W[out + 1, j] = W[p + 1, j] * e3 + W[p + 2, j] * e2 * s  # (S1)
@@ -233,7 +232,7 @@ def _command_rate(W, j, q, V, ref, p, out, t):
     """``command_rate`` of robot j at time t: (S1), its chain rule through Eq. (13) and the
     explicit time derivative of ``sin(nu t)``."""
     e1, e2, _, _, c3, s3 = position_error_kernel(W, j, q, ref, W[p + 4, j])
-    e3 = wrap_angle_kernel(W[ref + 2, j] - W[q + 2, j])  # Eq. (12)
+    e3 = wrap_pi(W[ref + 2, j] - W[q + 2, j])  # Eq. (12)
     k1, k2, k3, nu = W[p, j], W[p + 1, j], W[p + 2, j], W[p + 3, j]
     v_r, w_r = W[ref + 5, j], W[ref + 6, j]
     e1d, e2d, e3d = error_rate_kernel(e1, e2, c3, s3, W[V, j], W[V + 1, j], v_r, w_r, 0.0)

@@ -17,7 +17,17 @@ import numpy as np
 
 from nonholo.kernels.jit import kernel
 
-__all__ = ["SINCOS_MAX", "exp", "sincos"]
+__all__ = [
+    "HYPOT_MAX",
+    "HYPOT_MIN",
+    "SINCOS_MAX",
+    "WRAP_MAX",
+    "atan2",
+    "exp",
+    "hypot",
+    "sincos",
+    "wrap_pi",
+]
 
 # Sun's fdlibm (FreeBSD k_sin.c, k_cos.c, e_rem_pio2.c): a Cody-Waite reduction by pi/2 and
 # the minimax polynomials on [-pi/4, pi/4], with the reduced argument's low word dropped. A
@@ -102,3 +112,138 @@ def exp(x):
     y = y if x < _EXP_OVER else np.inf
     y = y if x > _EXP_UNDER else 0.0
     return y if x == x else x
+
+
+# ---------------------------------------------------------------------- atan2, hypot, wrap
+# Branch-free two-argument arctangent, hypotenuse and angle wrapping: the compiled posture laws
+# (controllers/polar.py) called libm's atan2 and hypot and a floored modulo (libm's fmod) at
+# every stage, which kept their loop over robots scalar. Each case below is a select, not a
+# branch, and there is no call (``abs`` and ``math.copysign`` are LLVM intrinsics).
+
+# Sun's fdlibm s_atan.c: atan(x) = atan(c) + atan((x - c)/(1 + c x)) for the breakpoints
+# c = 1/2, 1, 3/2, inf (there -atan(1/x)), with atan(c) in two parts, and a degree-22 odd
+# minimax polynomial on |t| < 7/16 (error < 1 ulp).
+_ATAN_HI = (4.63647609000806093515e-01, 7.85398163397448278999e-01, 9.82793723247329054082e-01)
+_ATAN_HI3 = 1.57079632679489655800e00  # atan(inf), high part
+_ATAN_LO = (2.26987774529616870924e-17, 3.06161699786838301793e-17, 1.39033110312309984516e-17)
+_ATAN_LO3 = 6.12323399573676603587e-17
+_AT0, _AT1, _AT2 = (
+    3.33333333333329318027e-01,
+    -1.99999999998764832476e-01,
+    1.42857142725034663711e-01,
+)
+_AT3, _AT4, _AT5 = (
+    -1.11111104054623557880e-01,
+    9.09088713343650656196e-02,
+    -7.69187620504482999495e-02,
+)
+_AT6, _AT7, _AT8 = (
+    6.66107313738753120669e-02,
+    -5.83357013379057348645e-02,
+    4.97687799461593236017e-02,
+)
+_AT9, _AT10 = -3.65315727442169155270e-02, 1.62858201153657823623e-02
+# e_atan2.c's constants: pi/4, pi/2, pi and pi's low part (pi = _PI + _PI_LO to 2**-106)
+_PI_O_4 = 7.8539816339744827900e-01
+_PI_O_2 = 1.5707963267948965580e00
+_PI = 3.1415926535897931160e00
+_PI_LO = 1.2246467991473531772e-16
+
+
+@kernel
+def _atan_nonneg(x):
+    """fdlibm's ``atan(x)`` for ``x >= 0`` (or inf, or nan), with its reduction as selects."""
+    # one division for every reduction: t = num / den (s_atan.c's five argument ranges)
+    small = x < 0.4375
+    r0 = x < 0.6875
+    r1 = x < 1.1875
+    r2 = x < 2.4375
+    num = -1.0 if not r2 else (x - 1.5 if not r1 else (x - 1.0 if not r0 else 2.0 * x - 1.0))
+    den = x if not r2 else (1.0 + 1.5 * x if not r1 else (x + 1.0 if not r0 else 2.0 + x))
+    num = x if small else num
+    den = 1.0 if small else den
+    t = num / den
+    hi = (
+        _ATAN_HI3
+        if not r2
+        else (_ATAN_HI[2] if not r1 else (_ATAN_HI[1] if not r0 else _ATAN_HI[0]))
+    )
+    lo = (
+        _ATAN_LO3
+        if not r2
+        else (_ATAN_LO[2] if not r1 else (_ATAN_LO[1] if not r0 else _ATAN_LO[0]))
+    )
+    hi = 0.0 if small else hi
+    lo = 0.0 if small else lo
+    z = t * t
+    w = z * z
+    s1 = z * (_AT0 + w * (_AT2 + w * (_AT4 + w * (_AT6 + w * (_AT8 + w * _AT10)))))
+    s2 = w * (_AT1 + w * (_AT3 + w * (_AT5 + w * (_AT7 + w * _AT9))))
+    # small: t - t (s1 + s2), which is hi - ((t (s1 + s2) - lo) - t) with hi = lo = 0 exactly
+    return hi - ((t * (s1 + s2) - lo) - t)
+
+
+@kernel
+def atan2(y, x):
+    """``atan2(y, x)`` in [-pi, pi], within 1 ulp of numpy's (libm's); C99's signed zeros,
+    infinities and nan (fdlibm e_atan2.c, its special cases as selects).
+
+    A plain function of its arguments (no libm call), so that loops over robots that call it
+    vectorise.
+    """
+    ax = abs(x)
+    ay = abs(y)
+    x_neg = math.copysign(1.0, x) < 0.0  # -0.0 counts as negative, as in C
+    z = _atan_nonneg(ay / ax)  # e_atan2.c: atan(|y/x|), then the quadrant
+    r = (_PI - (z - _PI_LO)) if x_neg else z
+    r = -r if y < 0.0 else r
+    r = ((z - _PI_LO) - _PI) if (x_neg & (y < 0.0)) else r
+    # x = 0 or y = +-inf (x finite): +-pi/2; both infinite: +-pi/4 or +-3pi/4
+    r = math.copysign(_PI_O_2, y) if (ax == 0.0) | ((ay == np.inf) & (ax < np.inf)) else r
+    both_inf = (ay == np.inf) & (ax == np.inf)
+    r = math.copysign(3.0 * _PI_O_4 if x_neg else _PI_O_4, y) if both_inf else r
+    # y = +-0: +-0 for x >= +0, +-pi for x <= -0
+    r = (math.copysign(_PI, y) if x_neg else y) if ay == 0.0 else r
+    return r if (x == x) & (y == y) else x + y
+
+
+#: Largest |x|, |y| for which :func:`hypot` has no overflow (x*x + y*y < the largest double).
+HYPOT_MAX = 9.4e153
+#: Below this max(|x|, |y|) (m, or whatever unit) :func:`hypot` loses relative precision to
+#: the squares' gradual underflow (below 1.5e-154 they are subnormal): use libm's there.
+HYPOT_MIN = 1.5e-154
+
+
+@kernel
+def hypot(x, y):
+    """``sqrt(x**2 + y**2)`` within 1 ulp of numpy's for :data:`HYPOT_MIN` <= max(|x|, |y|)
+    <= :data:`HYPOT_MAX` (no rescaling: the compiled forms' distances are far inside that
+    range); inf when either is infinite (even with a nan), nan for a nan otherwise."""
+    r = math.sqrt(x * x + y * y)
+    return np.inf if (abs(x) == np.inf) | (abs(y) == np.inf) else r
+
+
+_TWO_PI = 2.0 * np.pi  # the double numpy's wrap reduces by (np.mod(., 2 * np.pi))
+# _TWO_PI in two parts, the first of 26 bits: n * _TWO_PI_HI and n * _TWO_PI_LO are exact for
+# |n| < 2**26, so r below is x - n * _TWO_PI rounded at most twice for |x| < 4e8.
+_TWO_PI_HI = math.ldexp(math.floor(math.ldexp(_TWO_PI, 23)), -23)  # 2 pi in [4, 8): 26 bits
+_TWO_PI_LO = _TWO_PI - _TWO_PI_HI
+#: Largest |a| (rad) :func:`wrap_pi` wraps (within 2 ulp of 2 pi of numpy's); nan beyond.
+WRAP_MAX = 4e8
+
+
+@kernel
+def wrap_pi(a):
+    """``pi - mod(pi - a, 2 pi)`` (the angle ``a`` wrapped to (-pi, pi], as
+    :func:`nonholo.tracking.wrap_angle`), without libm's fmod.
+
+    Identical to numpy's for |a| <= pi; within 2 ulp of 2 pi (1.8e-15 rad) of it for
+    |a| <= :data:`WRAP_MAX`, and exact where the result is near 0; nan for a nan, an inf
+    and beyond :data:`WRAP_MAX` (where the two-part reduction would return rounding noise
+    outside (-pi, pi]; a nan is reported by the simulator's finiteness check).
+    """
+    x = np.pi - a
+    n = np.floor(x / _TWO_PI)  # never below floor(x / 2 pi) (the rounding is monotone)
+    r = (x - n * _TWO_PI_HI) - n * _TWO_PI_LO
+    r = r + _TWO_PI if r < 0.0 else r  # n one too large: as numpy's mod adds 2 pi to fmod's < 0
+    return np.pi - r if abs(a) <= WRAP_MAX else np.nan
