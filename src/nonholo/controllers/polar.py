@@ -316,11 +316,13 @@ def _command_rate(W, j, q, V, ref, p, out):
     e1d, e2d, e3d = error_rate_kernel(e1, e2, c3, s3, W[V, j], W[V + 1, j], v_r, w_r, 0.0)
     at_goal = rho == 0.0
     r = 1.0 if at_goal else rho
-    alpha_dot = 0.0 if at_goal else (e1 * e2d - e2 * e1d) / r**2
+    # x * x, not x**2: numba's power is a loop, which stops the loop over robots vectorising
+    alpha_dot = 0.0 if at_goal else (e1 * e2d - e2 * e1d) / (r * r)
     theta_dot = 0.0 if at_goal else alpha_dot - e3d
     # _sinc_rate, as a select (both sides computed; the closed form's nan at 0 is not taken)
-    series = alpha * (-1.0 / 3.0 + alpha**2 * (1.0 / 30.0 - alpha**2 / 840.0))
-    sinc_rate = series if abs(alpha) < _SERIES_BELOW else (alpha * c - s) / alpha**2
+    a2 = alpha * alpha
+    series = alpha * (-1.0 / 3.0 + a2 * (1.0 / 30.0 - a2 / 840.0))
+    sinc_rate = series if abs(alpha) < _SERIES_BELOW else (alpha * c - s) / a2
     c2, _ = sincos(2 * alpha)
     W[out, j] = g * e1  # (P3)
     w_c = k * alpha + g * c * (s + h * theta * sc)  # (P3)
