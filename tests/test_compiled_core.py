@@ -233,16 +233,22 @@ _EDGES = np.array(
 )
 
 
+def _pairs(
+    rng: np.random.Generator, decades: float, n: int = 4000
+) -> tuple[np.ndarray, np.ndarray]:
+    """n random (y, x) of both signs, log-uniform over 10**(+-decades), then every edge pair."""
+    y0, x0 = np.meshgrid(_EDGES, _EDGES)
+    y = rng.normal(size=n) * 10.0 ** rng.uniform(-decades, decades, n)
+    x = rng.normal(size=n) * 10.0 ** rng.uniform(-decades, decades, n)
+    return np.concatenate([y, y0.ravel()]), np.concatenate([x, x0.ravel()])
+
+
 def test_atan2_is_within_an_ulp_of_numpy_with_its_special_cases() -> None:
     # The posture laws' polar angle (vectorisable, unlike libm's): fdlibm's polynomials with
     # selects. Within an ulp everywhere, and numpy's (C99's) value at every signed zero, inf
     # and nan, signs of zero included.
     jit.ensure_compiled()
-    rng = np.random.default_rng(12)
-    n = 4000
-    y0, x0 = np.meshgrid(_EDGES, _EDGES)
-    y = np.concatenate([rng.normal(size=n) * 10.0 ** rng.uniform(-9, 9, n), y0.ravel()])
-    x = np.concatenate([rng.normal(size=n) * 10.0 ** rng.uniform(-9, 9, n), x0.ravel()])
+    y, x = _pairs(np.random.default_rng(12), 9.0)
     t = np.linspace(-3.0, 3.0, 3001)  # atan itself, densely across its five ranges
     y, x = np.concatenate([y, t]), np.concatenate([x, np.ones_like(t)])
     got = np.array([mathlib.atan2(a, b) for a, b in zip(y, x, strict=True)])
@@ -258,11 +264,8 @@ def test_atan2_is_within_an_ulp_of_numpy_with_its_special_cases() -> None:
 
 def test_hypot_is_within_an_ulp_of_numpy_in_its_range() -> None:
     jit.ensure_compiled()
-    rng = np.random.default_rng(13)
     n = 4000
-    y0, x0 = np.meshgrid(_EDGES, _EDGES)
-    y = np.concatenate([rng.normal(size=n) * 10.0 ** rng.uniform(-150, 150, n), y0.ravel()])
-    x = np.concatenate([rng.normal(size=n) * 10.0 ** rng.uniform(-150, 150, n), x0.ravel()])
+    y, x = _pairs(np.random.default_rng(13), 150.0, n)
     got = np.array([mathlib.hypot(a, b) for a, b in zip(x, y, strict=True)])
     want = np.hypot(x, y)
     big = np.maximum(np.abs(x), np.abs(y))
