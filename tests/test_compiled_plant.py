@@ -176,3 +176,60 @@ def test_a_torque_term_without_a_compiled_form_runs_numpy(disturbance, actuator)
     assert "no compiled form" in res.info["kernel_reason"]
     with pytest.raises(ValueError, match="fast = True: plant DisturbedPlatform: a torque term"):
         nh.simulate(plant, ctrl, Circle(), fast=True, **kw)
+
+
+# ---------------------------------------------------------------------- kept time tables
+@pytest.mark.slow
+def test_a_time_table_is_kept_by_its_terms_values_not_by_the_loop() -> None:
+    """A new law object on the same plant reuses the disturbance's table (as each generation of
+    ``nonholo tune`` does); a changed seed or dt samples a table of its own."""
+    import dataclasses
+
+    from nonholo.kernels import compose
+    from nonholo.simulate import _COMPOSED
+
+    plant = _batch_plant(DISTURBANCES["random_shared"])
+    model = nh.Platform(nh.PlatformParams(mass=10.0, inertia=5.0, wheel_radius=0.2))
+    q0 = np.column_stack([np.linspace(-0.6, -0.2, N), np.full(N, -0.5), np.zeros(N)])
+
+    def law():
+        return Backstepping(VelocityGain(2.0, 2.0), model=model, k4=10.0)
+
+    def run(plant, ctrl, dt=1e-3):
+        res = nh.simulate(plant, ctrl, Circle(v=1.0, omega=0.5), q0, t_final=1.0, dt=dt, fast=True)
+        assert res.info["kernel"] == "compiled"
+        return res
+
+    def same(a, b) -> bool:
+        return all(np.array_equal(getattr(a, k), getattr(b, k)) for k in ("q", "V", "tau"))
+
+    kept = compose._TIME_TABLES
+    kept.clear()
+    first = run(plant, law())
+    (table,) = kept.tables.values()
+    again = run(plant, law())  # a new law object: a loop composed and packed anew
+    loops = [v for objs, v in _COMPOSED.entries.values() if objs[0] is plant]
+    assert len(loops) == 2 and loops[0] is not loops[1]
+    assert all(loop.tables[(1e-3, 1000)][0] is table for loop in loops)  # one array, shared
+    assert len(kept.tables) == 1 and same(first, again)
+    kept.clear()  # sampled afresh: the same bits
+    assert same(run(plant, law()), first) and len(kept.tables) == 1
+    # keyed by content: an equal plant object reuses it; a new seed or dt does not
+    run(dataclasses.replace(plant), law())
+    assert len(kept.tables) == 1
+    dist = dataclasses.replace(plant.disturbance, seed=5)
+    reseeded = run(dataclasses.replace(plant, disturbance=dist), law())
+    assert len(kept.tables) == 2 and not same(reseeded, first)
+    run(plant, law(), dt=2e-3)
+    assert len(kept.tables) == 3
+    # each kept table holds its own term's values on its own grid: none is stale
+    for d, dt, n_steps in ((plant.disturbance, 1e-3, 1000), (dist, 1e-3, 1000),
+                           (plant.disturbance, 2e-3, 500)):  # fmt: skip
+        t = compose.half_step_grid(dt, n_steps)
+        matches = [
+            key
+            for key, tab in kept.tables.items()
+            if key[3:5] == (dt, n_steps)
+            and np.allclose(tab[0, : t.size], d(t), rtol=1e-13, atol=1e-15)
+        ]
+        assert len(matches) == 1

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from nonholo.kernels import jit
-from nonholo.kernels.builder import REF_ROWS, Builder, TimeTerm
+from nonholo.kernels.builder import REF_ROWS, TABLE_BYTES, Builder, TimeTerm
 
 __all__ = ["CHUNK", "Composed", "compose", "evaluator"]
 
@@ -633,16 +633,20 @@ def tabulator(
 
 
 class _TableMemo:
-    """The last tables sampled in this process (at most :attr:`budget` bytes), by their inputs.
+    """The last tables sampled in this process, by their inputs.
 
     A scenario run again (a sweep, a benchmark, ``nonholo compare``) samples the same
     reference and time-only terms on the same grid: the table is a pure function of the
     sampler's source, its parameters and the times, so it is kept rather than recomputed.
-    Tables are the loop's inputs, never written after they are made.
+    Tables are the loop's inputs, never written after they are made. At most ``kept``
+    tables of at most ``budget`` bytes together are kept, the least recently used dropped
+    first; a table over ``largest`` bytes (default ``budget // 4``) is not kept.
     """
 
-    def __init__(self, budget: int) -> None:
+    def __init__(self, budget: int, largest: int | None = None, kept: int | None = None) -> None:
         self.budget = budget
+        self.largest = budget // 4 if largest is None else largest
+        self.kept = kept
         self.tables: collections.OrderedDict[tuple[Any, ...], np.ndarray] = (
             collections.OrderedDict()
         )
@@ -654,14 +658,26 @@ class _TableMemo:
         return table
 
     def put(self, key: tuple[Any, ...], table: np.ndarray) -> None:
-        if table.nbytes > self.budget // 4:
+        if table.nbytes > self.largest:
             return
         self.tables[key] = table
-        while sum(t.nbytes for t in self.tables.values()) > self.budget:
+        while sum(t.nbytes for t in self.tables.values()) > self.budget or (
+            self.kept is not None and len(self.tables) > self.kept
+        ):
             self.tables.popitem(last=False)
 
+    def clear(self) -> None:
+        self.tables.clear()
 
+
+#: The references' tables (:func:`tabulator`): 64 MB, none over 16 MB.
 _TABLES = _TableMemo(1 << 26)
+#: The time-only terms' tables (:func:`_term_sampler`), by the term's compiled form, its
+#: distinct parameter sets and the grid (dt, steps), not by the loop or its law: a new
+#: controller object on the same plant and draws (every generation of ``nonholo tune``)
+#: reuses its disturbance's table. Up to 4 tables of 128 MB together, each up to the
+#: largest table :meth:`Builder.time_function` makes.
+_TIME_TABLES = _TableMemo(2 * TABLE_BYTES, largest=TABLE_BYTES, kept=4)
 
 
 def _time_lines(terms: list[TimeTerm], width: int, r: str) -> list[str]:
@@ -729,6 +745,10 @@ def time_table(
     tables = [_term_sampler(term)(times, dt, n_steps) for term in terms]
     index = np.stack([term.index for term in terms], axis=1)
     combos, inverse = np.unique(index, axis=0, return_inverse=True)
+    if len(terms) == 1 and combos.shape[0] == tables[0].shape[0]:
+        # every set used (the sets are np.unique's), so combos is 0..n-1: the term's own
+        # table, the one kept by _TIME_TABLES, is the loop's (no copy of 25 MB a batch)
+        return tables[0], np.ascontiguousarray(inverse.ravel(), dtype=np.int64)
     table = np.concatenate([tab[combos[:, i]] for i, tab in enumerate(tables)], axis=2)
     return np.ascontiguousarray(table), np.ascontiguousarray(inverse.ravel(), dtype=np.int64)
 
@@ -761,13 +781,13 @@ def _term_sampler(term: TimeTerm) -> Callable[[np.ndarray, float, int], np.ndarr
         """The table on ``times``, the half-step grid of ``dt`` and ``n_steps``."""
         memo = (key, sets.tobytes(), term.prow.tobytes(), dt, n_steps)
         memo += tuple(a.tobytes() for a in arrays)
-        table = _TABLES.get(memo)
+        table = _TIME_TABLES.get(memo)
         if table is None:
             padded = np.full(-(-times.size // TIME_WIDTH) * TIME_WIDTH, times[-1])
             padded[: times.size] = times
             table = np.empty((sets.shape[0], padded.size, term.n_out))
             module.tabulate(padded, sets, term.prow, table, arrays)
-            _TABLES.put(memo, table)
+            _TIME_TABLES.put(memo, table)
         return table
 
     return run
