@@ -340,3 +340,54 @@ def test_a_draw_that_changes_the_law_keeps_its_own_law_under_every_candidate():
         alone = run_task(("single", [k], s.scenario, plan.mc.settings))["records"][k]
         assert alone["metrics"]["rms_position_error"] == rec["rms_position_error"][0, k]
     assert not np.array_equal(rec["rms_position_error"][0], rec["rms_position_error"][1])
+
+
+# ---------------------------------------------------------------------- the batches' paths
+@pytest.mark.slow
+def test_a_failed_batch_runs_robot_by_robot_and_marks_only_the_diverged_robots(caplog):
+    """k4 dt = 100 without saturation: RK4's velocity loop diverges (its limit is k4 dt < 2.79).
+
+    The candidates' batch fails; the fallback bisects down to single robots: the stable
+    candidate's robots keep the records they have in a batch of their own, the unstable one's
+    are failed and diverged.
+    """
+    text = TEXT.replace(b"[actuator]\ntorque_limit = 2.5\n", b"")
+    plan = tune_from_text(
+        text, "t.toml", "robust_damping", ["k4", "kappa"], draws=2, held_out=1, output_every=1
+    )
+    draws = _Draws(plan, search_indices(plan))
+    with caplog.at_level("INFO", logger="nonholo.tune"):
+        rec = evaluate(plan, [[10.0, 0.5], [1e4, 0.5]], draws)
+    assert "robot by robot" in caplog.text
+    assert rec["failed"].tolist() == [[False, False], [True, True]]
+    assert rec["status"][1].tolist() == ["diverged", "diverged"]
+    alone = evaluate(plan, [[10.0, 0.5]], draws)  # one candidate: one batch, no fallback
+    assert not alone["failed"].any()
+    for k in ("rms_position_error", "peak_torque", "peak_command"):
+        assert np.array_equal(rec[k][0], alone[k][0]), k
+
+
+@pytest.mark.slow
+def test_more_draws_than_a_batch_holds_run_in_equal_batches_with_the_same_records(monkeypatch):
+    import nonholo.tune as tune
+
+    plan = _plan()  # 4 draws, 101 steps recorded
+    draws = _Draws(plan, search_indices(plan))
+    values = np.array([[10.0, 0.5], [25.0, 2.0]])
+    whole = evaluate(plan, values, draws)  # the 8 robots as one batch
+    n_out = 100 + 2
+    per_robot = n_out * (2 * (5 + 4) + 24) * 8  # robust damping has no controller state
+    monkeypatch.setattr(tune, "MAX_BATCH_BYTES", 3 * per_robot + 1)
+    assert tune._batch_rows(draws.scenarios[0], n_out) == 3  # fewer than the 4 draws
+    sizes = []
+    run_rows = tune._run_rows
+
+    def spy(scenarios, rows, *args):
+        sizes.append(len(scenarios))
+        return run_rows(scenarios, rows, *args)
+
+    monkeypatch.setattr(tune, "_run_rows", spy)
+    split = evaluate(plan, values, draws)
+    assert sizes == [3, 3, 2]  # equal batches of robots across the candidates
+    for k in whole:
+        assert np.array_equal(whole[k], split[k]), k  # bit for bit, robot by robot
