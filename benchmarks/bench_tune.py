@@ -8,6 +8,9 @@ minimum of each is reported), after a warm-up that compiles the loop:
 * **generation**: :func:`nonholo.tune.evaluate` as the search runs it (the draws stacked once
   per population size, the candidates' gains set as per-robot arrays of the stacked law,
   every robot's records taken at once by :func:`nonholo.montecarlo.batch_records`);
+* **... sampled anew**: the same generation after clearing the kept time-only tables
+  (``compose._TIME_TABLES``): the disturbance's table sampled again, as every generation did
+  before the tables were kept by their terms' values (the records checked equal);
 * **previous way**: what ``evaluate`` did before: one scenario per robot (candidate x draw),
   stacked every generation, records taken robot by robot (``sample_record``);
 * **compiled batch**: the generation's batch run alone (``Scenario.run`` with a new law object,
@@ -38,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nonholo.kernels import compose
 from nonholo.montecarlo import sample_record, stack_scenarios
 from nonholo.tune import (
     METRICS,
@@ -103,11 +107,21 @@ def main() -> None:
     )
     evaluate(plan, values, draws)  # compile (the population's batch shape) and warm up
     one_seed.run()
-    best = dict.fromkeys(("generation", "previous", "batch", "loop", "one_seed", "one_loop"), 1e9)
+    keys = ("generation", "resampled", "previous", "batch", "loop", "one_seed", "one_loop")
+    best = dict.fromkeys(keys, 1e9)
+    cpu = dict.fromkeys(("generation", "resampled"), 1e9)
     for _ in range(args.repeat):  # alternated, the minimum of each: the load of a shared machine
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         now = evaluate(plan, values, draws)
         best["generation"] = min(best["generation"], time.perf_counter() - t0)
+        cpu["generation"] = min(cpu["generation"], time.process_time() - c0)
+        # as before the time tables were kept by their values: the disturbance sampled anew
+        compose._TIME_TABLES.clear()
+        t0, c0 = time.perf_counter(), time.process_time()
+        again = evaluate(plan, values, draws)
+        best["resampled"] = min(best["resampled"], time.perf_counter() - t0)
+        cpu["resampled"] = min(cpu["resampled"], time.process_time() - c0)
+        assert all(np.array_equal(now[k], again[k]) for k in now)
         t0 = time.perf_counter()
         before = previous_way(plan, values, draws)
         best["previous"] = min(best["previous"], time.perf_counter() - t0)
@@ -128,6 +142,7 @@ def main() -> None:
     print("| what | wall (s) | M robot-steps/s |\n|---|---:|---:|")
     rows = (
         ("generation (evaluate)", "generation"),
+        ("... with the disturbance's table sampled anew (as before it was kept)", "resampled"),
         ("previous way (a scenario a robot, stacked each generation)", "previous"),
         ("compiled batch alone (Scenario.run)", "batch"),
         ("... of which simulate's integration (info['seconds'])", "loop"),
@@ -136,8 +151,14 @@ def main() -> None:
     )
     for label, key in rows:
         print(f"| {label} | {best[key]:.2f} | {robot_steps / best[key] / 1e6:.3g} |")
+    print(f"ratio resampled / generation: {best['resampled'] / best['generation']:.3g} wall, "
+          f"{cpu['resampled'] / cpu['generation']:.3g} CPU ({cpu['resampled']:.2f} / "
+          f"{cpu['generation']:.2f} s)")  # fmt: skip
     print(f"ratio previous / generation: {best['previous'] / best['generation']:.3g}")
     print(f"compiled batch / generation: {best['batch'] / best['generation']:.3g}")
+    # the per-seed disturbance's cost: its table, unless kept from an earlier batch (the same
+    # plant and draws: every generation after the first)
+    print(f"compiled batch / the one-seed batch: {best['batch'] / best['one_seed']:.3g}")
     full = 51 * best["generation"] * (16 * 200 * 4000) / robot_steps
     print(f"50 generations x 16 x 200 draws x 4000 steps at this generation's rate: {full:.0f} s")
 
