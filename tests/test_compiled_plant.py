@@ -142,7 +142,7 @@ def test_a_time_only_term_is_tabulated_when_robots_share_it(disturbance, n, tabu
         t = compose.half_step_grid(dt, n_steps)
         np.testing.assert_allclose(t, np.arange(11) * dt / 2, rtol=1e-15)
         d = disturbance(t[:, None]) if disturbance.batch_size else disturbance(t)[:, None]
-        got = table[index, : t.size].transpose(1, 0, 2)  # (T, robots, 2)
+        got = table[: t.size, index]  # (T, robots, 2)
         np.testing.assert_allclose(got, np.broadcast_to(d, got.shape), rtol=1e-13, atol=1e-15)
 
 
@@ -230,6 +230,6 @@ def test_a_time_table_is_kept_by_its_terms_values_not_by_the_loop() -> None:
             key
             for key, tab in kept.tables.items()
             if key[3:5] == (dt, n_steps)
-            and np.allclose(tab[0, : t.size], d(t), rtol=1e-13, atol=1e-15)
+            and np.allclose(tab[: t.size, 0], d(t), rtol=1e-13, atol=1e-15)
         ]
         assert len(matches) == 1

@@ -102,10 +102,12 @@ class Composed:
     def time_table(self, dt: float, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
         """The tabulated time-only terms on the half-step grid: ``(table, index)``.
 
-        ``table[s, r]`` holds every term (side by side) at half step r (of at least
-        ``2 n_steps + 1``) for the s-th distinct
-        combination of their parameter sets, ``index[i]`` robot i's combination; a (1, 1, 1)
-        placeholder when there are none.
+        ``table[r, s]`` holds every term (side by side) at half step r (of at least
+        ``2 n_steps + 1``) for the s-th distinct combination of their parameter sets,
+        ``index[i]`` robot i's combination; a (1, 1, 1) placeholder when there are none.
+        Time-major: a stage's loads of a chunk's robots (neighbours are different draws,
+        hence different sets) fall in one contiguous row of the table, not one cache line a
+        robot strided by the whole grid.
         """
         key = (float(dt), int(n_steps))
         if key not in self.tables:
@@ -692,11 +694,11 @@ def _time_lines(terms: list[TimeTerm], width: int, r: str) -> list[str]:
     col = 0
     for term in terms:
         for a in range(term.n_out):
-            shared.append(f"W[{term.rows + a}, j] = time_tab[0, {r}, {col}]")
-            each.append(f"W[{term.rows + a}, j] = time_tab[time_set, {r}, {col}]")
+            shared.append(f"W[{term.rows + a}, j] = time_tab[{r}, 0, {col}]")
+            each.append(f"W[{term.rows + a}, j] = time_tab[{r}, time_set, {col}]")
             col += 1
     return [
-        "if time_tab.shape[0] == 1:  # one parameter set: the same values for every robot",
+        "if time_tab.shape[1] == 1:  # one parameter set: the same values for every robot",
         f"    for j in range({width}):",
         *("        " + line for line in shared),
         "else:",
@@ -745,11 +747,11 @@ def time_table(
     tables = [_term_sampler(term)(times, dt, n_steps) for term in terms]
     index = np.stack([term.index for term in terms], axis=1)
     combos, inverse = np.unique(index, axis=0, return_inverse=True)
-    if len(terms) == 1 and combos.shape[0] == tables[0].shape[0]:
+    if len(terms) == 1 and combos.shape[0] == tables[0].shape[1]:
         # every set used (the sets are np.unique's), so combos is 0..n-1: the term's own
         # table, the one kept by _TIME_TABLES, is the loop's (no copy of 25 MB a batch)
         return tables[0], np.ascontiguousarray(inverse.ravel(), dtype=np.int64)
-    table = np.concatenate([tab[combos[:, i]] for i, tab in enumerate(tables)], axis=2)
+    table = np.concatenate([tab[:, combos[:, i]] for i, tab in enumerate(tables)], axis=2)
     return np.ascontiguousarray(table), np.ascontiguousarray(inverse.ravel(), dtype=np.int64)
 
 
@@ -758,7 +760,7 @@ TIME_WIDTH = 8
 
 
 def _term_sampler(term: TimeTerm) -> Callable[[np.ndarray, float, int], np.ndarray]:
-    """A compiled sampler of one time-only term: times (T,) -> (parameter sets, T', n_out).
+    """A compiled sampler of one time-only term: times (T,) -> (T', parameter sets, n_out).
 
     Column j of its table holds the term at time ``lo + j`` (the term was emitted at time
     ``tj``), so one call evaluates :data:`TIME_WIDTH` times with the same parameters; the
@@ -785,7 +787,7 @@ def _term_sampler(term: TimeTerm) -> Callable[[np.ndarray, float, int], np.ndarr
         if table is None:
             padded = np.full(-(-times.size // TIME_WIDTH) * TIME_WIDTH, times[-1])
             padded[: times.size] = times
-            table = np.empty((sets.shape[0], padded.size, term.n_out))
+            table = np.empty((padded.size, sets.shape[0], term.n_out))
             module.tabulate(padded, sets, term.prow, table, arrays)
             _TIME_TABLES.put(memo, table)
         return table
@@ -967,7 +969,7 @@ def tabulate(times, P, prow, table, arrays):
             component(Wp, times, lo, arrays)
             for j in range({width}):
                 for a in range({n_out}):
-                    table[s, lo + j, a] = W[a, j]
+                    table[lo + j, s, a] = W[a, j]
     return Wf.size  # W is a raw view of Wf: this use keeps Wf alive to the end
 """
 )
