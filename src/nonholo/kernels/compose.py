@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from nonholo.kernels import jit
-from nonholo.kernels.builder import REF_ROWS, Builder, TimeTerm
+from nonholo.kernels.builder import REF_ROWS, TABLE_BYTES, Builder, TimeTerm
 
 __all__ = ["CHUNK", "Composed", "compose", "evaluator"]
 
@@ -102,10 +102,12 @@ class Composed:
     def time_table(self, dt: float, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
         """The tabulated time-only terms on the half-step grid: ``(table, index)``.
 
-        ``table[s, r]`` holds every term (side by side) at half step r (of at least
-        ``2 n_steps + 1``) for the s-th distinct
-        combination of their parameter sets, ``index[i]`` robot i's combination; a (1, 1, 1)
-        placeholder when there are none.
+        ``table[r, s]`` holds every term (side by side) at half step r (of at least
+        ``2 n_steps + 1``) for the s-th distinct combination of their parameter sets,
+        ``index[i]`` robot i's combination; a (1, 1, 1) placeholder when there are none.
+        Time-major: a stage's loads of a chunk's robots (neighbours are different draws,
+        hence different sets) fall in one contiguous row of the table, not one cache line a
+        robot strided by the whole grid.
         """
         key = (float(dt), int(n_steps))
         if key not in self.tables:
@@ -633,16 +635,20 @@ def tabulator(
 
 
 class _TableMemo:
-    """The last tables sampled in this process (at most :attr:`budget` bytes), by their inputs.
+    """The last tables sampled in this process, by their inputs.
 
     A scenario run again (a sweep, a benchmark, ``nonholo compare``) samples the same
     reference and time-only terms on the same grid: the table is a pure function of the
     sampler's source, its parameters and the times, so it is kept rather than recomputed.
-    Tables are the loop's inputs, never written after they are made.
+    Tables are the loop's inputs, never written after they are made. At most ``kept``
+    tables of at most ``budget`` bytes together are kept, the least recently used dropped
+    first; a table over ``largest`` bytes (default ``budget // 4``) is not kept.
     """
 
-    def __init__(self, budget: int) -> None:
+    def __init__(self, budget: int, largest: int | None = None, kept: int | None = None) -> None:
         self.budget = budget
+        self.largest = budget // 4 if largest is None else largest
+        self.kept = kept
         self.tables: collections.OrderedDict[tuple[Any, ...], np.ndarray] = (
             collections.OrderedDict()
         )
@@ -654,14 +660,26 @@ class _TableMemo:
         return table
 
     def put(self, key: tuple[Any, ...], table: np.ndarray) -> None:
-        if table.nbytes > self.budget // 4:
+        if table.nbytes > self.largest:
             return
         self.tables[key] = table
-        while sum(t.nbytes for t in self.tables.values()) > self.budget:
+        while sum(t.nbytes for t in self.tables.values()) > self.budget or (
+            self.kept is not None and len(self.tables) > self.kept
+        ):
             self.tables.popitem(last=False)
 
+    def clear(self) -> None:
+        self.tables.clear()
 
+
+#: The references' tables (:func:`tabulator`): 64 MB, none over 16 MB.
 _TABLES = _TableMemo(1 << 26)
+#: The time-only terms' tables (:func:`_term_sampler`), by the term's compiled form, its
+#: distinct parameter sets and the grid (dt, steps), not by the loop or its law: a new
+#: controller object on the same plant and draws (every generation of ``nonholo tune``)
+#: reuses its disturbance's table. Up to 4 tables of 128 MB together, each up to the
+#: largest table :meth:`Builder.time_function` makes.
+_TIME_TABLES = _TableMemo(2 * TABLE_BYTES, largest=TABLE_BYTES, kept=4)
 
 
 def _time_lines(terms: list[TimeTerm], width: int, r: str) -> list[str]:
@@ -676,11 +694,11 @@ def _time_lines(terms: list[TimeTerm], width: int, r: str) -> list[str]:
     col = 0
     for term in terms:
         for a in range(term.n_out):
-            shared.append(f"W[{term.rows + a}, j] = time_tab[0, {r}, {col}]")
-            each.append(f"W[{term.rows + a}, j] = time_tab[time_set, {r}, {col}]")
+            shared.append(f"W[{term.rows + a}, j] = time_tab[{r}, 0, {col}]")
+            each.append(f"W[{term.rows + a}, j] = time_tab[{r}, time_set, {col}]")
             col += 1
     return [
-        "if time_tab.shape[0] == 1:  # one parameter set: the same values for every robot",
+        "if time_tab.shape[1] == 1:  # one parameter set: the same values for every robot",
         f"    for j in range({width}):",
         *("        " + line for line in shared),
         "else:",
@@ -729,7 +747,11 @@ def time_table(
     tables = [_term_sampler(term)(times, dt, n_steps) for term in terms]
     index = np.stack([term.index for term in terms], axis=1)
     combos, inverse = np.unique(index, axis=0, return_inverse=True)
-    table = np.concatenate([tab[combos[:, i]] for i, tab in enumerate(tables)], axis=2)
+    if len(terms) == 1 and combos.shape[0] == tables[0].shape[1]:
+        # every set used (the sets are np.unique's), so combos is 0..n-1: the term's own
+        # table, the one kept by _TIME_TABLES, is the loop's (no copy of 25 MB a batch)
+        return tables[0], np.ascontiguousarray(inverse.ravel(), dtype=np.int64)
+    table = np.concatenate([tab[:, combos[:, i]] for i, tab in enumerate(tables)], axis=2)
     return np.ascontiguousarray(table), np.ascontiguousarray(inverse.ravel(), dtype=np.int64)
 
 
@@ -738,7 +760,7 @@ TIME_WIDTH = 8
 
 
 def _term_sampler(term: TimeTerm) -> Callable[[np.ndarray, float, int], np.ndarray]:
-    """A compiled sampler of one time-only term: times (T,) -> (parameter sets, T', n_out).
+    """A compiled sampler of one time-only term: times (T,) -> (T', parameter sets, n_out).
 
     Column j of its table holds the term at time ``lo + j`` (the term was emitted at time
     ``tj``), so one call evaluates :data:`TIME_WIDTH` times with the same parameters; the
@@ -761,13 +783,13 @@ def _term_sampler(term: TimeTerm) -> Callable[[np.ndarray, float, int], np.ndarr
         """The table on ``times``, the half-step grid of ``dt`` and ``n_steps``."""
         memo = (key, sets.tobytes(), term.prow.tobytes(), dt, n_steps)
         memo += tuple(a.tobytes() for a in arrays)
-        table = _TABLES.get(memo)
+        table = _TIME_TABLES.get(memo)
         if table is None:
             padded = np.full(-(-times.size // TIME_WIDTH) * TIME_WIDTH, times[-1])
             padded[: times.size] = times
-            table = np.empty((sets.shape[0], padded.size, term.n_out))
+            table = np.empty((padded.size, sets.shape[0], term.n_out))
             module.tabulate(padded, sets, term.prow, table, arrays)
-            _TABLES.put(memo, table)
+            _TIME_TABLES.put(memo, table)
         return table
 
     return run
@@ -947,7 +969,7 @@ def tabulate(times, P, prow, table, arrays):
             component(Wp, times, lo, arrays)
             for j in range({width}):
                 for a in range({n_out}):
-                    table[s, lo + j, a] = W[a, j]
+                    table[lo + j, s, a] = W[a, j]
     return Wf.size  # W is a raw view of Wf: this use keeps Wf alive to the end
 """
 )
