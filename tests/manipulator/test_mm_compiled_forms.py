@@ -113,6 +113,9 @@ def _forms(obj: Any, s: dict[str, np.ndarray], name: str) -> tuple[list[str], np
         M, h = obj.reduced_dynamics(q, nu)
         out = np.concatenate([M.reshape(N, -1), h], 1)
         return ["q", "nu"], out, lambda b: _adapt(obj.compile_reduced_dynamics(b), "dyn", nq, nn)
+    if name == "compile_bias_terms":  # the bias of reduced_dynamics alone
+        out = obj.reduced_dynamics(q, nu)[1]
+        return ["q", "nu"], out, lambda b: _adapt(obj.compile_bias_terms(b), "qn", nq, nn)
     if name == "compile_task_terms":
         p, J, drift = obj.task_terms(q, nu)
         out = np.concatenate([p, J.reshape(N, -1), drift], 1)
@@ -145,6 +148,8 @@ def _adapt(emit: Any, kind: str, nq: int, nn: int) -> Any:
         return lambda t, x, ref, out: emit(x, x + nq, out, out + 3, out + 3 + 3 * nn)
     if kind == "qvv":
         return lambda t, x, ref, out: emit(x, x + nq, x + 2 * nq, out)
+    if kind == "qn":
+        return lambda t, x, ref, out: emit(x, x + nq, out)
     if kind == "qnx":
         return lambda t, x, ref, out: emit(x, x + nq, x + nq + nn, out)
     return lambda t, x, ref, out: emit(x, out)

@@ -61,13 +61,16 @@ __all__ = [
     "inward",
     "kinematics",
     "mass_matrix",
+    "mass_matrix_rows",
     "matvec",
     "memo_rows",
     "outward",
     "reduced",
+    "reduced_memo",
     "reduced_rows",
     "rnea",
     "solve",
+    "state_memo_rows",
     "subtract",
     "task",
     "torques_for",
@@ -98,8 +101,9 @@ def frames_rows(n: int) -> int:
 
 
 def reduced_rows(n: int) -> int:
-    """Scratch rows :func:`reduced` and :func:`generalised_force` need (link motion, q_dot, q_ddot, forces)."""
-    return 9 * n + 3 * (n + 3)
+    """Scratch rows :func:`reduced` and :func:`generalised_force` need (link motion, q_dot,
+    q_ddot, forces; before them, :func:`mass_matrix`'s unit motions)."""
+    return max(9 * n + 3 * (n + 3), mass_matrix_rows(n))
 
 
 @kernel(inline="never")
@@ -332,56 +336,52 @@ def rnea(W, j, q, f, g, n, qd, qdd, gscale, s, out):
 
 
 @kernel
-def _motion(W, j, f, a, ct, st, d, px, py):
-    r"""Unit motion of reduced coordinate ``a`` (``v``, ``w``, then the joints), as the angular
-    velocity and the velocity of the platform's point ``P = (q_x, q_y, 0)``: 6 numbers."""
-    if a == 0:  # v: translation along the heading
-        return 0.0, 0.0, 0.0, ct, st, 0.0
-    if a == 1:  # w: rotation about the vertical through the wheel axle's midpoint
-        return 0.0, 0.0, 1.0, -d * st, d * ct, 0.0
-    jf = f + F_HEAD + F_STRIDE * (a - 2)
-    z0, z1, z2 = W[jf + F_Z, j], W[jf + F_Z + 1, j], W[jf + F_Z + 2, j]
-    r0, r1, r2 = W[jf + F_O, j] - px, W[jf + F_O + 1, j] - py, W[jf + F_O + 2, j]
-    v0, v1, v2 = _cross(r0, r1, r2, z0, z1, z2)  # v_P = z x (P - o) = (o - P) x z
-    return z0, z1, z2, v0, v1, v2
+def _motions(W, j, f, n, ct, st, d, px, py, e):
+    r"""Unit motions of the reduced coordinates (``v``, ``w``, then the joints) into the
+    ``6 (2 + n)`` rows at ``e``: for each, the angular velocity and the velocity of the
+    platform's point ``P = (q_x, q_y, 0)``."""
+    W[e, j], W[e + 1, j], W[e + 2, j] = 0.0, 0.0, 0.0  # v: translation along the heading
+    W[e + 3, j], W[e + 4, j], W[e + 5, j] = ct, st, 0.0
+    # w: rotation about the vertical through the wheel axle's midpoint
+    W[e + 6, j], W[e + 7, j], W[e + 8, j] = 0.0, 0.0, 1.0
+    W[e + 9, j], W[e + 10, j], W[e + 11, j] = -d * st, d * ct, 0.0
+    for k in range(n):
+        jf = f + F_HEAD + F_STRIDE * k
+        ek = e + 12 + 6 * k
+        z0, z1, z2 = W[jf + F_Z, j], W[jf + F_Z + 1, j], W[jf + F_Z + 2, j]
+        r0, r1, r2 = W[jf + F_O, j] - px, W[jf + F_O + 1, j] - py, W[jf + F_O + 2, j]
+        v0, v1, v2 = _cross(r0, r1, r2, z0, z1, z2)  # v_P = z x (P - o) = (o - P) x z
+        W[ek, j], W[ek + 1, j], W[ek + 2, j] = z0, z1, z2
+        W[ek + 3, j], W[ek + 4, j], W[ek + 5, j] = v0, v1, v2
 
 
-@kernel
-def _inner(m, h0, h1, h2, K00, K01, K02, K11, K12, K22, u, x):
-    r"""Kinetic-energy inner product of unit motions ``u``, ``x`` (:func:`_motion`) on a composite
-    body of mass ``m``, first moment ``h`` and inertia ``K`` about ``P``:
-    :math:`m v_u\cdot v_x + v_u\cdot(\omega_x\times h) + v_x\cdot(\omega_u\times h)
-    + \omega_u^TK\omega_x`."""
-    a0, a1, a2, b0, b1, b2 = u
-    c0, c1, c2, e0, e1, e2 = x
-    s0, s1, s2 = _cross(c0, c1, c2, h0, h1, h2)
-    t0, t1, t2 = _cross(a0, a1, a2, h0, h1, h2)
-    Kc0 = K00 * c0 + K01 * c1 + K02 * c2
-    Kc1 = K01 * c0 + K11 * c1 + K12 * c2
-    Kc2 = K02 * c0 + K12 * c1 + K22 * c2
-    return (
-        m * (b0 * e0 + b1 * e1 + b2 * e2) + (b0 * s0 + b1 * s1 + b2 * s2)
-        + (e0 * t0 + e1 * t1 + e2 * t2) + (a0 * Kc0 + a1 * Kc1 + a2 * Kc2)
-    )  # fmt: skip
+def mass_matrix_rows(n: int) -> int:
+    """Scratch rows :func:`mass_matrix` needs: the unit motions of the ``2 + n`` coordinates."""
+    return 6 * (n + 2)
 
 
 @kernel(inline="never")
-def mass_matrix(W, j, q, g, n, f, M):
+def mass_matrix(W, j, q, g, n, f, e, M):
     r"""The reduced mass matrix :math:`\tilde M = \tilde S^TM\tilde S` (row-major at ``M``).
 
     The composite-rigid-body algorithm (Walker and Orin's method 3; Featherstone,
     *Rigid Body Dynamics Algorithms*, 2008, Sec. 6.2) in the world frame, on the reduced
     coordinates directly: inward over the links, the composite body of links ``k ..``
-    (mass, first moment and inertia about the platform's point ``P``), and
-    :math:`\tilde M_{ab} = \langle e_a, e_b\rangle` (:func:`_inner`) of the unit motions of
-    coordinates ``a <= b`` on the composite body that ``b`` moves; the platform (a mass at
-    ``P`` with a yaw inertia) joins for the base block. Needs :func:`frames` at ``f``.
+    (mass ``m``, first moment ``h`` and inertia ``K`` about the platform's point ``P``) and
+    the momentum it has moving with the unit motion :math:`e_b = (\omega_b, v_b)` of the
+    coordinate ``b`` it starts at, :math:`(m v_b + \omega_b\times h,\;
+    K\omega_b + h\times v_b)` (Featherstone's :math:`F = I^c_i S_i`); then
+    :math:`\tilde M_{ab}` for ``a <= b`` is that momentum's power on :math:`e_a` (the
+    kinetic-energy inner product of the two unit motions). The platform (a mass at ``P``
+    with a yaw inertia) joins for the base block. The unit motions are computed once, into
+    the :func:`mass_matrix_rows` scratch rows at ``e``. Needs :func:`frames` at ``f``.
     """
     nn = n + 2
     t = g + G_STRIDE * n
     d = W[t + T_D, j]
     ct, st = sincos(W[q + 2, j])
     px, py = W[q, j], W[q + 1, j]
+    _motions(W, j, f, n, ct, st, d, px, py, e)
     mc, h0, h1, h2 = 0.0, 0.0, 0.0, 0.0
     K00, K01, K02, K11, K12, K22 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     for b in range(nn - 1, -1, -1):  # the joints outward-in, then the base's w and v
@@ -402,10 +402,21 @@ def mass_matrix(W, j, q, g, n, f, M):
         elif b == 1:  # then the platform
             mc += W[t + T_MB, j]
             K22 += W[t + T_IB, j]
-        x = _motion(W, j, f, b, ct, st, d, px, py)
+        eb = e + 6 * b
+        c0, c1, c2 = W[eb, j], W[eb + 1, j], W[eb + 2, j]
+        x0, x1, x2 = W[eb + 3, j], W[eb + 4, j], W[eb + 5, j]
+        s0, s1, s2 = _cross(c0, c1, c2, h0, h1, h2)
+        y0, y1, y2 = _cross(h0, h1, h2, x0, x1, x2)
+        p0, p1, p2 = mc * x0 + s0, mc * x1 + s1, mc * x2 + s2  # linear momentum
+        l0 = K00 * c0 + K01 * c1 + K02 * c2 + y0  # angular momentum about P
+        l1 = K01 * c0 + K11 * c1 + K12 * c2 + y1
+        l2 = K02 * c0 + K12 * c1 + K22 * c2 + y2
         for a in range(b + 1):
-            u = _motion(W, j, f, a, ct, st, d, px, py)
-            val = _inner(mc, h0, h1, h2, K00, K01, K02, K11, K12, K22, u, x)
+            ea = e + 6 * a
+            val = (
+                W[ea + 3, j] * p0 + W[ea + 4, j] * p1 + W[ea + 5, j] * p2
+                + (W[ea, j] * l0 + W[ea + 1, j] * l1 + W[ea + 2, j] * l2)
+            )  # fmt: skip
             W[M + a * nn + b, j] = val
             W[M + b * nn + a, j] = val
 
@@ -452,8 +463,43 @@ def reduced(W, j, q, nu, g, n, f, s, M, h):
     and smoothed Coulomb wheel friction (Eq. (8)) by one Newton–Euler pass
     (:func:`generalised_force`).
     """
-    mass_matrix(W, j, q, g, n, f, M)
+    mass_matrix(W, j, q, g, n, f, s, M)  # s: the unit motions, then the pass's rows
     generalised_force(W, j, q, nu, -1, g, n, f, s, h)
+
+
+def state_memo_rows(n: int) -> int:
+    """Rows :func:`reduced_memo` keeps: the ``3 + n`` coordinates, ``2 + n`` velocities, a flag."""
+    return 2 * n + 6
+
+
+@kernel(inline="never")
+def reduced_memo(W, j, q, nu, g, n, f, s, M, h, memo):
+    """:func:`reduced` at ``(q, nu)``, unless ``M`` and ``h`` already hold it there.
+
+    The ``memo`` rows (:func:`state_memo_rows`) keep the state the rows were last computed
+    at and a flag (0 in a fresh table), as :func:`frames_memo` does for the frames: the plant
+    and its exact controller model evaluate the dynamics at the same stage state.
+    """
+    nq, m = n + 3, 2 * n + 5
+    if W[memo + m, j] == 1.0:
+        same = True
+        for i in range(nq):
+            if W[memo + i, j] != W[q + i, j]:
+                same = False
+                break
+        if same:
+            for i in range(n + 2):
+                if W[memo + nq + i, j] != W[nu + i, j]:
+                    same = False
+                    break
+        if same:
+            return
+    reduced(W, j, q, nu, g, n, f, s, M, h)
+    for i in range(nq):
+        W[memo + i, j] = W[q + i, j]
+    for i in range(n + 2):
+        W[memo + nq + i, j] = W[nu + i, j]
+    W[memo + m, j] = 1.0
 
 
 @kernel
@@ -479,9 +525,11 @@ def friction(W, j, nu, g, n, h):
     inv_w = W[t + T_INV_JW, j]
     for k in range(n):  # joint friction, the same law on q_dot_k
         qk = W[nu + 2 + k, j]
-        W[h + 2 + k, j] += W[t + T_ROWS + k, j] * qk + W[t + T_ROWS + n + k, j] * math.tanh(
-            qk * inv_w
-        )
+        ck = W[t + T_ROWS + n + k, j]
+        fk = W[t + T_ROWS + k, j] * qk
+        if ck != 0.0:  # no libm tanh for a joint without Coulomb friction (the term is 0)
+            fk += ck * math.tanh(qk * inv_w)
+        W[h + 2 + k, j] += fk
 
 
 @kernel(inline="never")

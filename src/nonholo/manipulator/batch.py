@@ -327,6 +327,10 @@ class ManipulatorBatch:
         """Compiled twin of :meth:`reduced_dynamics`: ``emit(q, nu, M, h)``."""
         return self._stacked(b, "compile_reduced_dynamics")
 
+    def compile_bias_terms(self, b: Builder) -> Any:
+        """Compiled ``b_tilde`` alone (``MobileManipulator.compile_bias_terms``): ``emit(q, nu, out)``."""
+        return self._stacked(b, "compile_bias_terms")
+
     def compile_task_terms(self, b: Builder) -> Any:
         """Compiled twin of :meth:`task_terms`: ``emit(q, nu, p, J, drift)``."""
         return self._stacked(b, "compile_task_terms")

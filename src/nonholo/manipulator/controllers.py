@@ -220,15 +220,16 @@ class _EndEffectorLaw(TorqueController):
         if self.compensate:
             return m.compile_inverse_dynamics(b)
         dynamics = m.compile_reduced_dynamics(b)
+        bias = m.compile_bias_terms(b)
         torques = m.compile_torques_for(b)
         M, h = b.scratch(nn * nn), b.scratch(nn)
         nu_b, h_b, nu_a, h_a, u = (b.scratch(nn) for _ in range(5))
 
         def emit(q: Any, nu: Any, nu_dot: Any, out: Any) -> None:
-            dynamics(q, nu, M, h)
+            dynamics(q, nu, M, h)  # the exact model's: the plant's own of this stage (memo)
             b.call(_split_velocity, nu, nn, nu_b, nu_a)
-            dynamics(q, nu_b, M, h_b)  # M does not depend on nu
-            dynamics(q, nu_a, M, h_a)
+            bias(q, nu_b, h_b)  # M does not depend on nu
+            bias(q, nu_a, h_a)
             b.call(_decoupled, M, nu_dot, h_b, h_a, nn, u)
             torques(u, out)
 

@@ -595,14 +595,19 @@ class MobileManipulator:
         for m in slot["models"]:
             shared[id(m)] = slot
 
+    def _slot(self, b: Builder) -> dict[str, Any] | None:
+        """This model's :meth:`share_frames` slot on ``b``, or None (its blocks are its own)."""
+        slot = _SHARED.get(b, {}).get(id(self))
+        if slot is not None and not any(m is self for m in slot["models"]):
+            slot = None  # an id reused by another object
+        return slot
+
     def _frames_block(self, b: Builder) -> tuple[int, int, Any]:
         """``(g, f, frames)``: packed geometry, frames rows and the emitter ``frames(q)``.
 
         Shared by the forms of the models of one :meth:`share_frames` call, else new.
         """
-        slot = _SHARED.get(b, {}).get(id(self))
-        if slot is not None and not any(m is self for m in slot["models"]):
-            slot = None  # an id reused by another object
+        slot = self._slot(b)
         if slot is not None and "block" in slot:
             return slot["block"]
         g, n = self.pack(b), self.n_joints
@@ -617,17 +622,46 @@ class MobileManipulator:
             slot["block"] = block
         return block
 
+    def _dynamics_block(self, b: Builder) -> tuple[int, int, Any]:
+        """``(M, h, dynamics)``: rows of ``M_tilde`` (row-major) and ``b_tilde`` and the emitter
+        ``dynamics(q, nu)`` that fills them, memoised by ``(q, nu)``
+        (:func:`_kernel.reduced_memo`).
+
+        Shared like the frames (:meth:`share_frames`): the plant's forward dynamics and its
+        exact controller model's inverse dynamics evaluate them at the same stage state, so
+        the mass matrix and the bias are computed once a stage. A function of ``(q, nu)`` and
+        the constant geometry: the memo changes no bit of the result.
+        """
+        slot = self._slot(b)
+        if slot is not None and "dynamics" in slot:
+            return slot["dynamics"]
+        (g, f, frames), n, nn = self._frames_block(b), self.n_joints, self.n_nu
+        s = b.scratch(_kernel.reduced_rows(n))
+        M, h = b.scratch(nn * nn), b.scratch(nn)
+        memo = b.scratch(_kernel.state_memo_rows(n))
+
+        def dynamics(q: Any, nu: Any) -> None:
+            frames(q)
+            b.call(_kernel.reduced_memo, q, nu, g, n, f, s, M, h, memo)
+
+        block = (M, h, dynamics)
+        if slot is not None:
+            slot["dynamics"] = block
+        return block
+
     def compile_reduced_dynamics(self, b: Builder) -> Any:
         """Compiled twin of :meth:`reduced_dynamics`: ``emit(q, nu, M, h)``.
 
-        Writes ``M_tilde`` (``n_nu**2`` rows, row-major) at ``M`` and ``b_tilde`` at ``h``.
+        Writes ``M_tilde`` (``n_nu**2`` rows, row-major) at ``M`` and ``b_tilde`` at ``h``,
+        copied from the memoised block of :meth:`_dynamics_block`.
         """
-        (g, f, frames), n = self._frames_block(b), self.n_joints
-        s = b.scratch(_kernel.reduced_rows(n))
+        M_, h_, dynamics = self._dynamics_block(b)
+        nn = self.n_nu
 
         def emit(q: Any, nu: Any, M: Any, h: Any) -> None:
-            frames(q)
-            b.call(_kernel.reduced, q, nu, g, n, f, s, M, h)
+            dynamics(q, nu)
+            b.call(_kernel.copy, M_, M, nn * nn)
+            b.call(_kernel.copy, h_, h, nn)
 
         return emit
 
@@ -679,28 +713,43 @@ class MobileManipulator:
     def compile_inverse_dynamics(self, b: Builder) -> Any:
         r"""Compiled twin of :meth:`inverse_dynamics`: ``emit(q, nu, nu_dot, out)`` (n_nu rows).
 
-        :math:`\tilde M\dot\nu + \tilde b` by one Newton–Euler pass at
-        :math:`(\tilde S\nu, \tilde S\dot\nu + \dot{\tilde S}\nu)` (no mass matrix).
+        :math:`\tilde M\dot\nu + \tilde b` from the memoised :math:`(\tilde M, \tilde b)`
+        (:meth:`_dynamics_block`): with the plant's own model (the exact model) the plant's
+        forward dynamics at the same stage state then costs no second Newton–Euler pass.
         """
-        (g, f, frames), n = self._frames_block(b), self.n_joints
-        s, u = b.scratch(_kernel.reduced_rows(n)), b.scratch(self.n_nu)
+        M, h, dynamics = self._dynamics_block(b)
+        nn = self.n_nu
+        u = b.scratch(nn)
         torques = self.compile_torques_for(b)
 
         def emit(q: Any, nu: Any, nu_dot: Any, out: Any) -> None:
-            frames(q)
-            b.call(_kernel.generalised_force, q, nu, nu_dot, g, n, f, s, u)
+            dynamics(q, nu)
+            b.call(_kernel.matvec, M, nu_dot, nn, nn, u)
+            b.call(_kernel.add, u, h, nn, u)
             torques(u, out)
+
+        return emit
+
+    def compile_bias_terms(self, b: Builder) -> Any:
+        """``emit(q, nu, out)``: ``b_tilde`` at ``(q, nu)`` (n_nu rows), the bias of
+        :meth:`reduced_dynamics` by one Newton–Euler pass (no mass matrix)."""
+        (g, f, frames), n = self._frames_block(b), self.n_joints
+        s = b.scratch(_kernel.reduced_rows(n))
+
+        def emit(q: Any, nu: Any, out: Any) -> None:
+            frames(q)
+            b.call(_kernel.generalised_force, q, nu, -1, g, n, f, s, out)
 
         return emit
 
     def compile_forward_dynamics(self, b: Builder) -> Any:
         """Compiled twin of :meth:`forward_dynamics`: ``emit(q, nu, tau, out)`` (n_nu rows)."""
         g, n, nn = self.pack(b), self.n_joints, self.n_nu
-        dynamics = self.compile_reduced_dynamics(b)
-        M, h, u, work = b.scratch(nn * nn), b.scratch(nn), b.scratch(nn), b.scratch(nn * nn)
+        M, h, dynamics = self._dynamics_block(b)
+        u, work = b.scratch(nn), b.scratch(nn * nn)
 
         def emit(q: Any, nu: Any, tau: Any, out: Any) -> None:
-            dynamics(q, nu, M, h)
+            dynamics(q, nu)
             b.call(_kernel.generalised_input, tau, g, n, u)
             b.call(_kernel.subtract, u, h, nn, u)
             b.call(_kernel.solve, M, u, nn, out, work)
