@@ -196,18 +196,27 @@ def frames_memo(W, j, q, g, n, f, memo):
     recomputation changes no bit of the result.
     """
     nq = n + 3
-    if W[memo + nq, j] == 1.0:
-        same = True
-        for i in range(nq):
-            if W[memo + i, j] != W[q + i, j]:
-                same = False
-                break
-        if same:
-            return
+    if W[memo + nq, j] == 1.0 and _kept(W, j, memo, q, nq):
+        return
     frames(W, j, q, g, n, f)
-    for i in range(nq):
-        W[memo + i, j] = W[q + i, j]
+    _keep(W, j, memo, q, nq)
     W[memo + nq, j] = 1.0
+
+
+@kernel
+def _kept(W, j, memo, x, m):
+    """Whether the m rows at ``memo`` hold the m rows at ``x`` (a memo's key)."""
+    for i in range(m):
+        if W[memo + i, j] != W[x + i, j]:
+            return False
+    return True
+
+
+@kernel
+def _keep(W, j, memo, x, m):
+    """Copy the m rows at ``x`` into the memo's key rows at ``memo``."""
+    for i in range(m):
+        W[memo + i, j] = W[x + i, j]
 
 
 @kernel
@@ -481,24 +490,11 @@ def reduced_memo(W, j, q, nu, g, n, f, s, M, h, memo):
     and its exact controller model evaluate the dynamics at the same stage state.
     """
     nq, m = n + 3, 2 * n + 5
-    if W[memo + m, j] == 1.0:
-        same = True
-        for i in range(nq):
-            if W[memo + i, j] != W[q + i, j]:
-                same = False
-                break
-        if same:
-            for i in range(n + 2):
-                if W[memo + nq + i, j] != W[nu + i, j]:
-                    same = False
-                    break
-        if same:
-            return
+    if W[memo + m, j] == 1.0 and _kept(W, j, memo, q, nq) and _kept(W, j, memo + nq, nu, n + 2):
+        return
     reduced(W, j, q, nu, g, n, f, s, M, h)
-    for i in range(nq):
-        W[memo + i, j] = W[q + i, j]
-    for i in range(n + 2):
-        W[memo + nq + i, j] = W[nu + i, j]
+    _keep(W, j, memo, q, nq)
+    _keep(W, j, memo + nq, nu, n + 2)
     W[memo + m, j] = 1.0
 
 
