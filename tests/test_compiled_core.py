@@ -217,10 +217,13 @@ def test_exp_is_within_an_ulp_of_numpy_and_keeps_its_limits() -> None:
     assert math.isnan(mathlib.exp(math.nan))
 
 
-def test_tanh_is_within_three_ulp_of_numpy_and_keeps_its_limits() -> None:
+def test_tanh_is_within_its_error_bound_of_numpy_and_keeps_its_limits() -> None:
     # The compiled forms' own tanh (vectorisable, unlike libm's): the Taylor series below 0.4,
-    # 1 - 2 / (exp(2|x|) + 1) above, where the subtraction loses up to 3 ulp near 0.4 (derived
-    # bound: 2 / (e + 1) <= 0.62 there, so an ulp of it is at most 1.6 ulp of the result).
+    # y = 2 / (exp(2a) + 1) and 1 - y above. The bound, first order in u = 2**-53: exp(2a)
+    # within 1.5 u relative (the polynomial's roundings; 2**k exact), the sum and the quotient
+    # 0.5 u each, so y within 2.5 u; 1 - y then within 2.5 u y / (1 - y) + 0.5 u relative, at
+    # most 4.6 u at a = 0.4 (y = 0.62), that is 3.5 spacings of tanh(0.4) = 0.38 (spacing u/2),
+    # and less above (3 spacings where tanh = 0.5). The series' rounding: about 1 spacing.
     jit.ensure_compiled()
     rng = np.random.default_rng(7)
     x = np.concatenate(
@@ -230,14 +233,16 @@ def test_tanh_is_within_three_ulp_of_numpy_and_keeps_its_limits() -> None:
             np.geomspace(1e-300, 30.0, 600),
             -np.geomspace(1e-300, 30.0, 600),
             np.nextafter(0.4, [0.0, 1.0]),  # either side of the switch
-            np.arange(1, 59) * (math.log(2.0) / 2.0),  # where 2**k changes
+            np.arange(1, 56) * (math.log(2.0) / 2.0),  # the reduction's centres (r = 0)
+            np.nextafter((np.arange(56) + 0.5) * (math.log(2.0) / 2.0), 0.0),  # where k changes
+            np.nextafter((np.arange(56) + 0.5) * (math.log(2.0) / 2.0), 30.0),
             np.nextafter(19.1, [0.0, 30.0]),  # either side of the saturated branch
             [0.0, -0.0, 5e-324, -5e-324, 19.0, 19.1, -19.1, 1e300, -1e300],
         ]
     )
     got = np.array([mathlib.tanh(v) for v in x])
     want = np.tanh(x)
-    assert np.all(np.abs(got - want) <= 3 * np.spacing(np.abs(want)))
+    assert np.all(np.abs(got - want) <= 3.5 * np.spacing(np.abs(want)))
     assert np.array_equal(np.signbit(got), np.signbit(want))  # -0.0 stays -0.0
     assert mathlib.tanh(math.inf) == 1.0 and mathlib.tanh(-math.inf) == -1.0
     assert math.isnan(mathlib.tanh(math.nan))

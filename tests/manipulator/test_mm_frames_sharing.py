@@ -167,4 +167,7 @@ def test_exact_model_shares_one_dynamics_block_and_a_mismatched_one_does_not(mak
     assert len(calls) == 1 and passes == 2
     arm = PlanarArm(lengths=[0.5, 0.4], masses=[2.5, 1.2], com=[0.22, 0.17], inertias=[0.05, 0.03])
     nominal = MobileManipulator(plant.platform, arm, mount=(0.2, 0.05, 0.3))
-    assert len(_dynamics_calls(plant, WholeBodyIOL(nominal, posture=(0.0, 1.5)))[0]) == 2
+    calls, passes = _dynamics_calls(plant, WholeBodyIOL(nominal, posture=(0.0, 1.5)))
+    # a mismatched model: the plant's block only; the model's inverse dynamics is one
+    # Newton-Euler pass of its own (a mass matrix times nu_dot would cost more than the pass)
+    assert len(calls) == 1 and passes == 1

@@ -100,7 +100,8 @@ __all__ = ["MPPITorque", "mppi_torque_cycle_numpy"]
 EXTRA = ("effort_weight", "speed_weight", "torque_limit", "speed_limit")
 NPT = NP + len(EXTRA)
 _E_EFFORT, _E_SPEED, _E_TS, _E_W0 = range(NP, NPT)
-#: Platform.pack's layout (models/platform.py ``_P_*``): the coefficients the rollout reads.
+#: The first 16 rows of Platform.pack's layout (models/platform.py ``_P_*``): the coefficients
+#: the rollout reads (its Coulomb term still takes libm's tanh and two quotients).
 _C_D, _C_INV_RHO, _C_R_RHO, _C_INV_M11, _C_INV_M22, _C_KF, _C_KR2, _C_MD = range(8)
 _C_COULOMB, _C_WIDTH, _C_RHO, _C_R = 12, 13, 14, 15
 N_COEF = 16

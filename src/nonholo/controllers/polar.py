@@ -281,8 +281,9 @@ class PolarPosture(KinematicController):
 # ---------------------------------------------------------------------- compiled form
 # Rows of PolarPosture.pack: gamma, k, h, shift = -com_offset.
 # mathlib's atan2, hypot and wrap_pi, not libm's atan2, hypot and fmod (a floored %): no call,
-# so the loop over a chunk's robots vectorises. Its hypot has no rescaling: distances in
-# (1.5e-154, 9.4e153) m, far beyond any pose.
+# so the loop over a chunk's robots vectorises. Its hypot has no rescaling: exact to an ulp
+# for distances in (1.5e-154, 9.4e153) m; below about 1e-162 m it returns 0 where np.hypot
+# does not, and the law takes its at-goal branch there (numpy's form a step later).
 @kernel
 def _polar(W, j, q, ref, p):
     """Errors and polar coordinates of robot j: ``(e1, e2, cos e3, sin e3, rho, alpha, theta,

@@ -782,7 +782,7 @@ def _term_sampler(term: TimeTerm) -> Callable[[np.ndarray, float, int], np.ndarr
     def run(times: np.ndarray, dt: float, n_steps: int) -> np.ndarray:
         """The table on ``times``, the half-step grid of ``dt`` and ``n_steps``."""
         memo = (key, sets.tobytes(), term.prow.tobytes(), dt, n_steps)
-        memo += tuple(a.tobytes() for a in arrays)
+        memo += tuple((a.shape, a.dtype.str, a.tobytes()) for a in arrays)
         table = _TIME_TABLES.get(memo)
         if table is None:
             padded = np.full(-(-times.size // TIME_WIDTH) * TIME_WIDTH, times[-1])

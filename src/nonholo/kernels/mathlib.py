@@ -6,8 +6,9 @@ Intel's SVML, which the llvmlite wheels are not built for), and this polynomial 
 function of its argument. It agrees with libm within 1.2e-16 for |a| < :data:`SINCOS_MAX`
 (8e8 rad), so a compiled form and its numpy form (which uses libm through numpy) agree to
 ~1e-15 relative, not bit for bit. :func:`exp` is fdlibm's exponential (within 1 ulp of numpy's
-for every normal result), and :func:`tanh` a branch-free hyperbolic tangent within 3 ulp of
-numpy's, for the same reason.
+for every normal result), and :func:`tanh` a hyperbolic tangent within 3.5 ulp of numpy's
+(computed for every argument and selected, but one branch for a saturated one), for the same
+reason.
 """
 
 from __future__ import annotations
@@ -117,9 +118,9 @@ def exp(x):
 
 
 # tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1)) for |x| >= _TANH_SMALL, and its Taylor series
-# to x**31 below (the next term is < 2e-19 of the sum at 0.4). exp(2|x|) with 2|x| < 38.2, so
-# 2**k (0 <= k <= 56) is a product of six selected powers of two, exact, and exp(r) on
-# |r| <= ln2 / 2 its Taylor polynomial to r**13 (the rest < 4e-18): no table and no
+# to x**31 below (Abramowitz & Stegun 4.5.64; the next term is < 2e-19 of the sum at 0.4).
+# exp(2|x|) with 2|x| < 38.2, so 2**k (0 <= k <= 55) is a product of six selected powers of
+# two, exact, and exp(r) on |r| <= ln2 / 2 its Taylor polynomial to r**13 (the rest < 5e-18): no table and no
 # division but the last, so a loop over robots that calls it vectorises (libm's tanh does not,
 # and its fast path for large |x| is what a saturated Coulomb smoothing mostly takes).
 _TANH_SMALL = 0.4
@@ -138,7 +139,7 @@ _U13, _U14 = 2.6147711512907546e-06, -1.0597268320104654e-06
 
 @kernel
 def tanh(x):
-    """``tanh(x)`` within 3 ulp of numpy's; +-0, +-1 at +-inf and nan as numpy's.
+    """``tanh(x)`` within 3.5 ulp of numpy's; +-0, +-1 at +-inf and nan as numpy's.
 
     A plain function of its argument (no libm call, no table), so that loops over robots
     that call it vectorise (both branches computed, one selected). One robot's loop takes
@@ -149,7 +150,7 @@ def tanh(x):
     y = 1.0  # and nan for a nan, returned below
     if a < _TANH_ONE:
         x2 = 2.0 * a
-        kf = np.rint(x2 * _INV_LN2)  # 0 <= k <= 56
+        kf = np.rint(x2 * _INV_LN2)  # 0 <= k <= 55
         r = (x2 - kf * _LN2_HI) - kf * _LN2_LO
         r2 = r * r
         r4 = r2 * r2

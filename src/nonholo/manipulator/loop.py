@@ -124,11 +124,11 @@ class ManipulatorLoop:
 
         def make_shared_rate(b: Any) -> Any:
             if model is None or model is plant:
-                plant.share_frames(b)
+                plant.share_frames(b, plant=True)
             elif _same_rows(plant, model):
-                plant.share_frames(b, model)
+                plant.share_frames(b, model, plant=True)
             else:
-                plant.share_frames(b)
+                plant.share_frames(b, plant=True)
                 model.share_frames(b)
             return make_rate(b)
 

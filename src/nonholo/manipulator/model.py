@@ -578,7 +578,7 @@ class MobileManipulator:
         assert len(rows) == _kernel.geometry_rows(a.n_joints)
         return b.params(*rows)
 
-    def share_frames(self, b: Builder, *others: MobileManipulator) -> None:
+    def share_frames(self, b: Builder, *others: MobileManipulator, plant: bool = False) -> None:
         """Let this model's compiled forms on ``b`` (and those of ``others``) share one block.
 
         One packed geometry, one block of frames rows and its memo
@@ -588,9 +588,10 @@ class MobileManipulator:
         rows as this model (``ManipulatorLoop`` checks it: the controller's model when it
         equals the plant); a model without a call here gets a block of its own per form, so
         that a form's layout never depends on which forms were built before it (a
-        ``ManipulatorBatch`` compares each robot's layout with robot 0's).
+        ``ManipulatorBatch`` compares each robot's layout with robot 0's). ``plant``: the slot
+        holds the plant's model (whose forward dynamics computes the mass matrix anyway).
         """
-        slot: dict[str, Any] = {"models": (self, *others)}
+        slot: dict[str, Any] = {"models": (self, *others), "plant": plant}
         shared = _SHARED.setdefault(b, {})
         for m in slot["models"]:
             shared[id(m)] = slot
@@ -713,14 +714,28 @@ class MobileManipulator:
     def compile_inverse_dynamics(self, b: Builder) -> Any:
         r"""Compiled twin of :meth:`inverse_dynamics`: ``emit(q, nu, nu_dot, out)`` (n_nu rows).
 
-        :math:`\tilde M\dot\nu + \tilde b` from the memoised :math:`(\tilde M, \tilde b)`
-        (:meth:`_dynamics_block`): with the plant's own model (the exact model) the plant's
-        forward dynamics at the same stage state then costs no second Newton–Euler pass.
+        When this model shares its blocks with the plant's (:meth:`share_frames` with
+        ``plant=True``: the plant itself or its exact model), :math:`\tilde M\dot\nu + \tilde b` from the
+        memoised :math:`(\tilde M, \tilde b)` (:meth:`_dynamics_block`), which the plant's
+        forward dynamics at the same stage state computes anyway; otherwise (a mismatched
+        model, a batch) one Newton–Euler pass at
+        :math:`(\tilde S\nu, \tilde S\dot\nu + \dot{\tilde S}\nu)`, no mass matrix.
         """
+        torques = self.compile_torques_for(b)
+        slot = self._slot(b)
+        if slot is None or not slot["plant"]:
+            (g, f, frames), n = self._frames_block(b), self.n_joints
+            s, v = b.scratch(_kernel.reduced_rows(n)), b.scratch(self.n_nu)
+
+            def emit_pass(q: Any, nu: Any, nu_dot: Any, out: Any) -> None:
+                frames(q)
+                b.call(_kernel.generalised_force, q, nu, nu_dot, g, n, f, s, v)
+                torques(v, out)
+
+            return emit_pass
         M, h, dynamics = self._dynamics_block(b)
         nn = self.n_nu
         u = b.scratch(nn)
-        torques = self.compile_torques_for(b)
 
         def emit(q: Any, nu: Any, nu_dot: Any, out: Any) -> None:
             dynamics(q, nu)
