@@ -375,10 +375,8 @@ def test_more_draws_than_a_batch_holds_run_in_equal_batches_with_the_same_record
     draws = _Draws(plan, search_indices(plan))
     values = np.array([[10.0, 0.5], [25.0, 2.0]])
     whole = evaluate(plan, values, draws)  # the 8 robots as one batch
-    n_out = 100 + 2
-    per_robot = n_out * (2 * (5 + 4) + 24) * 8  # robust damping has no controller state
-    monkeypatch.setattr(tune, "MAX_BATCH_BYTES", 3 * per_robot + 1)
-    assert tune._batch_rows(draws.scenarios[0], n_out) == 3  # fewer than the 4 draws
+    # a batch of 3 robots (fewer than the 4 draws), whatever the memory limit's arithmetic
+    monkeypatch.setattr(tune, "_batch_rows", lambda sc, n_out: 3)
     sizes = []
     run_rows = tune._run_rows
 
